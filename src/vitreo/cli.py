@@ -1,0 +1,87 @@
+"""The ``vitreo`` command line: thin typer commands over experiments; no logic beyond parsing,
+calling an experiment and printing.
+
+Sub-commands live in ``vitreo/commands/<name>.py``, each with ``register(app)``; they are listed
+in :data:`COMMAND_MODULES`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+import vitreo
+
+console = Console()
+app = typer.Typer(
+    name="vitreo",
+    help="vitreo: an open, tested control stack for ophthalmic microsurgery robots.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_show_locals=False,
+)
+
+#: Modules under vitreo.commands whose ``register(app)`` adds their commands.
+COMMAND_MODULES: list[str] = []
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        console.print(f"vitreo {vitreo.__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version_callback, is_eager=True, help="Print the version."
+        ),
+    ] = False,
+) -> None:
+    """vitreo: OmSR compliance control (paper 000) and uncalibrated IBVS injection (paper 001)."""
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option(help="Folder for report.md and its figures.")] = Path(
+        "demo-out"
+    ),
+    seed: Annotated[int, typer.Option(help="Seed of every random generator.")] = 0,
+    only: Annotated[
+        list[str] | None, typer.Option(help="Run only the steps whose title contains this.")
+    ] = None,
+) -> None:
+    """Run every experiment in a quick setting beside the paper's numbers; write OUT/report.md."""
+    from vitreo.experiments.demo import run_demo
+
+    path = run_demo(out, seed, console, only)
+    console.print(f"[green]report written to {path}")
+
+
+@app.command()
+def bench(
+    json_path: Annotated[Path, typer.Option("--json", help="Where to write the results (JSON).")],
+    only: Annotated[list[str] | None, typer.Option(help="Benchmark name (repeatable).")] = None,
+    quick: Annotated[bool, typer.Option(help="Fewer repetitions, for a smoke run.")] = False,
+) -> None:
+    """Run the benchmarks under benchmarks/ and write {NAME: {figure: value}}."""
+    from vitreo.benchmarking import run_benchmarks
+
+    try:
+        results = run_benchmarks(only, quick, json_path)
+    except ValueError as err:
+        console.print(f"[red]{err}")
+        raise typer.Exit(2) from None
+    console.print_json(json.dumps(results))
+    console.print(f"[green]written to {json_path}")
+
+
+for _name in COMMAND_MODULES:
+    importlib.import_module(f"vitreo.commands.{_name}").register(app)
