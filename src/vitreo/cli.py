@@ -27,7 +27,7 @@ app = typer.Typer(
 )
 
 #: Modules under vitreo.commands whose ``register(app)`` adds their commands.
-COMMAND_MODULES: list[str] = []
+COMMAND_MODULES: list[str] = ["omsr", "ibvs"]
 
 
 def _version_callback(value: bool) -> None:

@@ -1,0 +1,1 @@
+"""Device interfaces (``typing.Protocol``) that simulated and real drivers both implement."""

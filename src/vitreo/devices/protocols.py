@@ -1,0 +1,95 @@
+"""The device interfaces shared by simulation and hardware.
+
+Controllers and experiments talk to these Protocols only; ``vitreo.sim`` implements them with
+plants and renderers, real drivers (optional extras, imported lazily) implement them on the bench.
+Signal names follow CRTK (``measured_jp``, ``servo_jp``, ``measured_cf``, ...). SI units.
+
+Each layer that needs a device adds its Protocol here; the cross-cutting ones are defined first.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vitreo.camera import PinholeCamera
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ToolState:
+    """Pose of a forceps/needle in the robot frame, and its jaw opening.
+
+    Attributes:
+        T_robot_tool: (4, 4) pose of the tool frame in the robot frame. The tool frame has its
+            origin at the tool tip and its +z axis along the shaft, pointing from the tip back
+            toward the remote centre of motion (out of the eye); +x lies in the jaws' opening plane.
+        jaw_opening_rad: forceps jaw opening gamma (rad), 0 = closed.
+    """
+
+    T_robot_tool: FloatArray
+    jaw_opening_rad: float = 0.0
+
+    @property
+    def p_tip(self) -> FloatArray:
+        """(3,) tip position in the robot frame (m)."""
+        return self.T_robot_tool[:3, 3]
+
+
+@dataclass(frozen=True)
+class TipObservation:
+    """The tool-tip pixel a microscope tracker reports for one frame.
+
+    Attributes:
+        uv: (2,) tip pixel (px); all NaN when ``ok`` is False.
+        confidence: in [0, 1]; the tracker's own score.
+        ok: False when the track is lost or the frame unusable. A lost track is never reported as
+            a silent wrong pixel.
+        stamp_s: time (s) at which the frame was exposed (before any latency).
+        camera: the intrinsics valid for this frame (zoom and focus can change in a procedure).
+    """
+
+    uv: FloatArray
+    confidence: float
+    ok: bool
+    stamp_s: float = math.nan
+    camera: PinholeCamera | None = field(default=None, compare=False)
+
+    @staticmethod
+    def lost(stamp_s: float = math.nan, camera: PinholeCamera | None = None) -> TipObservation:
+        return TipObservation(np.full(2, np.nan), 0.0, False, stamp_s, camera)
+
+
+@runtime_checkable
+class TipTracker(Protocol):
+    """Tracks the tool tip in microscope frames: ``track(frame) -> TipObservation``."""
+
+    def reset(self, frame: NDArray[np.uint8], uv_init: FloatArray) -> None:
+        """Start a track on ``frame`` (H, W, 3 uint8) at the tip pixel ``uv_init`` (2,)."""
+        ...
+
+    def track(self, frame: NDArray[np.uint8]) -> TipObservation:
+        """Tip in a new frame; ``ok`` False when lost."""
+        ...
+
+
+@runtime_checkable
+class Microscope(Protocol):
+    """A surgical microscope that reports the tracked tool-tip pixel.
+
+    ``poll(t_s)`` returns the newest observation that has become available by time ``t_s`` (after
+    the device's frame period and latency), or None when nothing new has arrived since the last
+    call. The observation carries the intrinsics of its own frame.
+    """
+
+    @property
+    def camera(self) -> PinholeCamera:
+        """Current intrinsics."""
+        ...
+
+    def poll(self, t_s: float) -> TipObservation | None: ...
