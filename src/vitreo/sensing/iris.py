@@ -1,0 +1,241 @@
+"""Iris features for intravitreal-injection visual servoing (paper 001, Sec. 2.2, Fig. 2a).
+
+Seven features per camera, fourteen for the stereo pair (left camera first):
+
+* ``c1 .. c5``: the iris edge as the conic ``x^2 + c1 xy + c2 y^2 + c3 x + c4 y + c5 = 0``;
+* ``tilt``: the angle (rad) of the image line from the orientation marker to the iris centre;
+* ``marker_dist``: the length of that line (scaled image units, see below).
+
+The paper counts seven features per camera (14 for two) but names only six (five conic
+coefficients and the tilt). vitreo takes the length of the marker-to-centre line, the other half
+of that line's description, as the seventh: it is measured by the same segmentation, and it
+grows with the iris' image size, which helps to fix the distance along the needle.
+
+**Feature scaling.** The conic is fitted in *scaled image coordinates*
+``x = (u - (W-1)/2) / (W/2)``, ``y = (v - (H-1)/2) / (W/2)`` (``u, v`` pixels with OpenCV's
+convention that pixel centres are integers; ``W, H`` the image size). Both axes share one scale, so
+the conic's shape is preserved, the image spans ``x`` in [-1, 1], and all five coefficients are of
+order 0.01-1 (``c2`` ~ the squared axis ratio, ``c3, c4`` ~ -2 x the centre, ``c5`` ~ centre^2 -
+axis^2). The map uses only the image size, no intrinsics: the uncalibrated method may use it.
+``tilt = atan2(y_c - y_m, x_c - x_m)`` in (-pi, pi] (image y points down), where ``(x_c, y_c)``
+is the centre of the fitted ellipse and ``(x_m, y_m)`` the marker's centre; with the default
+mounting it stays near -pi/2 .. 0, far from the branch cut.
+
+Two ways to get them:
+
+* :func:`analytic_features` / :func:`analytic_features_batch`: the exact projection of the 3D iris
+  circle (a conic ``Q = H^-T diag(1, 1, -r^2) H^-1`` through the plane-to-image homography ``H``)
+  and of the marker centre, vectorised for data generation;
+* :func:`features_from_images`: colour-threshold segmentation of rendered (or camera) frames,
+  iris-edge extraction, a least-squares conic fit and the marker centroid.
+
+An iris out of view (touching the image border), behind the camera, seen from behind, occluded
+or smaller than ``min_iris_px`` (semi-minor axis) gives a vector with ``valid = False`` and NaN
+values, never a wrong number.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vitreo.sensing.eye_geometry import (
+    EyeSceneConfig,
+    T_world_eye,
+    T_world_eye0,
+    eye_rotation_matrix,
+    iris_centre_eye,
+    iris_radius_m,
+    marker_eye,
+    outward_normal,
+    tool_geometry,
+)
+
+FloatArray = NDArray[np.float64]
+
+FEATURES_PER_CAMERA = 7
+N_FEATURES = 2 * FEATURES_PER_CAMERA
+#: Names of the 14 features, in order.
+FEATURE_NAMES: tuple[str, ...] = tuple(
+    f"{cam}_{name}"
+    for cam in ("left", "right")
+    for name in ("c1", "c2", "c3", "c4", "c5", "tilt", "marker_dist")
+)
+#: Edge points sampled on the 3D iris circle for the analytic in-view test.
+_EDGE_SAMPLES = 24
+_MIN_DEPTH_M = 1e-3
+
+
+@dataclass(frozen=True)
+class FeatureVector:
+    """The stacked 14 features and whether they may be used.
+
+    Attributes:
+        values: (14,) features (see module docstring); all NaN when ``valid`` is False.
+        valid: True when both cameras saw the whole iris and the marker.
+        reason: empty when valid, else what went wrong (e.g. ``"left: iris touches the border"``).
+    """
+
+    values: FloatArray
+    valid: bool
+    reason: str = ""
+
+
+def image_scaling(width: int, height: int) -> tuple[float, float, float]:
+    """``(u0, v0, s)`` of the scaled image coordinates ``x = (u - u0)/s, y = (v - v0)/s``."""
+    return (width - 1) / 2.0, (height - 1) / 2.0, width / 2.0
+
+
+def _scaled_K(config: EyeSceneConfig) -> FloatArray:
+    geo = tool_geometry(config)
+    u0, v0, s = image_scaling(geo.camera.width, geo.camera.height)
+    S = np.array([[1.0 / s, 0.0, -u0 / s], [0.0, 1.0 / s, -v0 / s], [0.0, 0.0, 1.0]])
+    return S @ geo.camera.K
+
+
+def _rigid_inverse(T: FloatArray) -> FloatArray:
+    """Batched inverse of rigid transforms (..., 4, 4)."""
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def conic_centre_and_minor_axis(c: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Centre (..., 2) and semi-minor axis (...,) (scaled units; NaN if not an ellipse) of conics
+    ``c = (c1..c5)`` of shape (..., 5)."""
+    c1, c2, c3, c4, c5 = (c[..., i] for i in range(5))
+    det = c2 - 0.25 * c1 * c1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x0 = (-0.5 * c3 * c2 + 0.25 * c1 * c4) / det
+        y0 = (-0.5 * c4 + 0.25 * c1 * c3) / det
+        f0 = c5 + 0.5 * (c3 * x0 + c4 * y0)  # conic value at the centre
+        tr = 1.0 + c2
+        lam_max = 0.5 * (tr + np.sqrt(np.maximum(tr * tr - 4.0 * det, 0.0)))
+        minor = np.sqrt(-f0 / lam_max)
+    ok = (det > 0) & (f0 < 0)
+    minor = np.where(ok, minor, np.nan)
+    return np.stack([x0, y0], axis=-1), minor
+
+
+def analytic_features_batch(
+    config: EyeSceneConfig, T_world_ee: ArrayLike, eye_rotation: ArrayLike = (0.0, 0.0, 0.0)
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Exact features of N needle-tip (end-effector) poses.
+
+    Args:
+        config: the scene.
+        T_world_ee: (N, 4, 4) needle-tip poses in the world frame.
+        eye_rotation: (3,) or (N, 3) eye rotation angles (rx, ry, rz), rad.
+
+    Returns:
+        ``values`` (N, 14), NaN rows where invalid, and ``valid`` (N,) bool.
+    """
+    T = np.asarray(T_world_ee, dtype=float)
+    if T.ndim != 3 or T.shape[1:] != (4, 4):
+        raise ValueError(f"T_world_ee must have shape (N, 4, 4), got {T.shape}")
+    rot = np.asarray(eye_rotation, dtype=float)
+    if rot.shape == (3,):
+        T_we = T_world_eye(config, rot)[None]
+    elif rot.ndim == 2 and rot.shape == (len(T), 3):
+        base = T_world_eye0(config)
+        T_we = np.stack([base.copy() for _ in range(len(T))])
+        T_we[:, :3, :3] = np.einsum(
+            "ij,njk->nik", base[:3, :3], np.stack([eye_rotation_matrix(r) for r in rot])
+        )
+    else:
+        raise ValueError(f"eye_rotation must have shape (3,) or (N, 3), got {rot.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError("T_world_ee contains non-finite values")
+    T_tip_eye = np.einsum("nij,njk->nik", _rigid_inverse(T), np.broadcast_to(T_we, T.shape))
+
+    geo = tool_geometry(config)
+    Kn = _scaled_K(config)
+    u0, v0, s = image_scaling(geo.camera.width, geo.camera.height)
+    margin = config.image_margin_px / s
+    x_lim = (-u0 / s + margin, u0 / s - margin)
+    y_lim = (-v0 / s + margin, v0 / s - margin)
+    r = iris_radius_m(config)
+    C_e = iris_centre_eye(config)
+    M_e = marker_eye(config)
+    nM_e = outward_normal(config, M_e)
+    t_edge = np.linspace(0.0, 2 * np.pi, _EDGE_SAMPLES, endpoint=False)
+    cos_t, sin_t = np.cos(t_edge), np.sin(t_edge)
+
+    values = np.empty((len(T), N_FEATURES))
+    valid = np.ones(len(T), dtype=bool)
+    for k, T_tip_cam in enumerate(geo.T_tip_cams):
+        T_cam_eye = np.einsum("ij,njk->nik", _rigid_inverse(T_tip_cam), T_tip_eye)
+        R = T_cam_eye[:, :3, :3]
+        t = T_cam_eye[:, :3, 3]
+        c = R @ C_e + t  # iris centre, camera frame (N, 3)
+        U = R[:, :, 0] * r
+        V = R[:, :, 1] * r
+        n_iris = R[:, :, 2]
+        facing = np.einsum("ni,ni->n", n_iris, -c) > 0.0
+        edge = c[:, None, :] + U[:, None, :] * cos_t[:, None] + V[:, None, :] * sin_t[:, None]
+        depth_ok = np.all(edge[..., 2] > _MIN_DEPTH_M, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ex = edge @ Kn.T
+            ex = ex[..., :2] / ex[..., 2:3]
+        in_view = np.all(
+            (ex[..., 0] > x_lim[0])
+            & (ex[..., 0] < x_lim[1])
+            & (ex[..., 1] > y_lim[0])
+            & (ex[..., 1] < y_lim[1]),
+            axis=1,
+        )
+        # Homography of the iris plane (columns U, V, c) and its adjugate, rows = cross products
+        # of the columns (the conic is defined up to scale, so no inverse is needed).
+        H = Kn @ np.stack([U, V, c], axis=-1)
+        h1, h2, h3 = H[:, :, 0], H[:, :, 1], H[:, :, 2]
+        a1, a2, a3 = np.cross(h2, h3), np.cross(h3, h1), np.cross(h1, h2)
+        q00 = a1[:, 0] ** 2 + a2[:, 0] ** 2 - a3[:, 0] ** 2
+        with np.errstate(divide="ignore", invalid="ignore"):
+
+            def q(i: int, j: int) -> FloatArray:
+                return (a1[:, i] * a1[:, j] + a2[:, i] * a2[:, j] - a3[:, i] * a3[:, j]) / q00
+
+            conic = np.stack([2 * q(0, 1), q(1, 1), 2 * q(0, 2), 2 * q(1, 2), q(2, 2)], axis=-1)
+        ok_h = np.isfinite(conic).all(axis=1) & (np.abs(q00) > 1e-300)
+        centre, minor = conic_centre_and_minor_axis(conic)
+        big_enough = minor * s >= config.min_iris_px
+        m = R @ M_e + t
+        m_facing = np.einsum("ni,ni->n", R @ nM_e, -m) > 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mx = m @ Kn.T
+            mx = mx[:, :2] / mx[:, 2:3]
+        m_in = (
+            (m[:, 2] > _MIN_DEPTH_M)
+            & (mx[:, 0] > x_lim[0])
+            & (mx[:, 0] < x_lim[1])
+            & (mx[:, 1] > y_lim[0])
+            & (mx[:, 1] < y_lim[1])
+        )
+        d = centre - mx
+        tilt = np.arctan2(d[:, 1], d[:, 0])
+        cam_ok = facing & depth_ok & in_view & ok_h & m_facing & m_in
+        cam_ok &= np.nan_to_num(big_enough, nan=0.0).astype(bool)
+        values[:, 7 * k : 7 * k + 5] = conic
+        values[:, 7 * k + 5] = tilt
+        values[:, 7 * k + 6] = np.hypot(d[:, 0], d[:, 1])
+        valid &= cam_ok
+    values[~valid] = np.nan
+    return values, valid
+
+
+def analytic_features(
+    config: EyeSceneConfig, T_world_ee: ArrayLike, eye_rotation: ArrayLike = (0.0, 0.0, 0.0)
+) -> FeatureVector:
+    """Exact features of one needle-tip pose ``T_world_ee`` (4, 4) with the eye rotated by
+    ``eye_rotation`` (3,) rad. See :func:`analytic_features_batch`."""
+    T = np.asarray(T_world_ee, dtype=float)
+    if T.shape != (4, 4):
+        raise ValueError(f"T_world_ee must have shape (4, 4), got {T.shape}")
+    values, valid = analytic_features_batch(config, T[None], eye_rotation)
+    reason = "" if valid[0] else "iris or marker not fully visible (analytic model)"
+    return FeatureVector(values[0], bool(valid[0]), reason)
