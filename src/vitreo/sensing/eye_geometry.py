@@ -263,7 +263,7 @@ def _point_at_chord_from_limbus(
     """Point on the sclera at ``azimuth``, at straight-line distance ``chord_m`` from the limbus
     point of the same azimuth, found by bisection on the polar angle."""
     p_l = limbus_point(config, azimuth)
-    a, b, c = config.eye.semi_axes_m
+    c = config.eye.semi_axes_m[2]
     # Polar angle of the limbus on the ellipsoid (where the ellipsoid meets the iris plane).
     polar_l = math.acos(limbus_height_m(config) / c)
     lo, hi = polar_l, math.pi / 2 + 0.5

@@ -194,13 +194,14 @@ def analytic_features_batch(
         H = Kn @ np.stack([U, V, c], axis=-1)
         h1, h2, h3 = H[:, :, 0], H[:, :, 1], H[:, :, 2]
         a1, a2, a3 = np.cross(h2, h3), np.cross(h3, h1), np.cross(h1, h2)
-        q00 = a1[:, 0] ** 2 + a2[:, 0] ** 2 - a3[:, 0] ** 2
+        adj = np.stack([a1, a2, a3], axis=1)  # (N, 3, 3), rows a1, a2, a3
+        Q = np.einsum("nki,k,nkj->nij", adj, np.array([1.0, 1.0, -1.0]), adj)
+        q00 = Q[:, 0, 0]
         with np.errstate(divide="ignore", invalid="ignore"):
-
-            def q(i: int, j: int) -> FloatArray:
-                return (a1[:, i] * a1[:, j] + a2[:, i] * a2[:, j] - a3[:, i] * a3[:, j]) / q00
-
-            conic = np.stack([2 * q(0, 1), q(1, 1), 2 * q(0, 2), 2 * q(1, 2), q(2, 2)], axis=-1)
+            Q = Q / q00[:, None, None]
+        conic = np.stack(
+            [2 * Q[:, 0, 1], Q[:, 1, 1], 2 * Q[:, 0, 2], 2 * Q[:, 1, 2], Q[:, 2, 2]], axis=-1
+        )
         ok_h = np.isfinite(conic).all(axis=1) & (np.abs(q00) > 1e-300)
         centre, minor = conic_centre_and_minor_axis(conic)
         big_enough = minor * s >= config.min_iris_px

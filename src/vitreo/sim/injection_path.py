@@ -23,6 +23,7 @@ eye-frame poses mapped through the rotated eye (the "jump" of the paper's Fig. 7
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -57,7 +58,7 @@ class PathConfig(StrictModel):
     @field_validator("distances_mm")
     @classmethod
     def _decreasing_to_zero(cls, v: tuple[float, ...]) -> tuple[float, ...]:
-        if len(v) < 2 or v[-1] != 0.0 or any(b >= a for a, b in zip(v, v[1:], strict=False)):
+        if len(v) < 2 or v[-1] != 0.0 or any(b >= a for a, b in itertools.pairwise(v)):
             raise ValueError(
                 f"distances_mm must be >= 2 strictly decreasing distances ending at 0, got {v}"
             )
