@@ -67,7 +67,7 @@ class OmsrGeometry(StrictModel):
     l5_m: float = Field(0.015, gt=0.0, le=1.0, description="link l5 (m)")
     l7_m: float = Field(0.040, gt=0.0, le=1.0, description="link l7 (m)")
     l11_m: float = Field(
-        0.050, gt=0.0, le=1.0, description="push-rod length at zero elongation (m)"
+        0.050, gt=0.0, le=1.0, description="rod length at dl_d = 0 (m)"
     )
     alpha_rad: float = Field(math.radians(60.0), gt=0.0, lt=math.pi, description="angle alpha")
     psi_offset_rad: float = Field(math.pi, ge=-TWO_PI, le=TWO_PI, description="eq.(7) -> Psi")
@@ -152,7 +152,7 @@ class OmsrKinematics:
         return self.a + math.pi - math.acos(beta) + self.psi_offset
 
     def rod_from_psi(self, psi_rad: float) -> float:
-        """Push-rod elongation (m) for Psi (rad): eq. (7) inverted. KinematicsError if impossible."""
+        """Push-rod elongation dl_d (m) for Psi (rad): eq. (7) inverted. Raises KinematicsError."""
         acos_beta = self.a + math.pi + self.psi_offset - psi_rad
         acos_beta = (acos_beta + math.pi) % TWO_PI - math.pi  # wrap to (-pi, pi]
         if not 0.0 < acos_beta < math.pi:
@@ -161,7 +161,7 @@ class OmsrKinematics:
         return math.sqrt(s2) - self.l11
 
     def dpsi_drod(self, rod_m: float) -> float:
-        """dPsi/d dl_d (rad/m), the corrected eqs. (8)-(10): -(dl_d + l11)/(l7 l12 sqrt(1-beta^2))."""
+        """dPsi/d dl_d (rad/m), corrected eqs. (8)-(10): -(dl_d + l11)/(l7 l12 sqrt(1 - beta^2))."""
         beta = self._beta(rod_m)
         if not -1.0 < beta < 1.0:
             raise KinematicsError(f"rod_m = {rod_m}: linkage singular (beta = {beta})")
