@@ -1,0 +1,60 @@
+"""``vitreo calibrate``: simulate a microscope-to-robot registration, ours vs OpenCV (issue 2)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+
+from vitreo.config import ConfigError, validate_model
+
+console = Console()
+
+
+def calibrate(
+    scene: Annotated[
+        str, typer.Option(help="Microscope scene: 'paper', 'far' or a scene TOML path.")
+    ] = "paper",
+    points: Annotated[int, typer.Option(help="Number of tool-tip positions (>= 6).")] = 20,
+    noise_px: Annotated[float, typer.Option(help="Std of the Gaussian pixel noise (px).")] = 0.5,
+    outliers: Annotated[
+        float, typer.Option(help="Fraction of gross outliers (mismatched tracks), in [0, 0.5).")
+    ] = 0.0,
+    seed: Annotated[int, typer.Option(help="Seed of the random generator.")] = 0,
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="Write {method: {figure: value}} here.")
+    ] = None,
+) -> None:
+    """Register the microscope to the robot from N simulated tool-tip positions; ours vs OpenCV."""
+    from vitreo.experiments.registration import RegistrationConfig, figures_table, run
+
+    try:
+        config = validate_model(
+            RegistrationConfig,
+            {"scene": scene, "points": points, "noise_px": noise_px, "outliers": outliers},
+            "the command line",
+        )
+        result = run(config, np.random.default_rng(seed))
+    except (ConfigError, ValueError) as err:
+        console.print(f"[red]{err}")
+        raise typer.Exit(2) from None
+    figures = result.to_json()
+    console.print(
+        figures_table(
+            f"registration, scene {scene}, {points} points, {noise_px} px noise, "
+            f"{outliers:.0%} outliers, seed {seed}",
+            figures,
+        ).to_rich()
+    )
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(figures, indent=2), "utf-8")
+        console.print(f"[green]written to {json_path}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("calibrate")(calibrate)

@@ -1,0 +1,583 @@
+"""Microscope-to-robot registration (paper 000, Sec. II-D, eq. 15-23).
+
+Given N >= 6 non-coplanar tool-tip positions ``p_robot`` (robot frame, m, from the forward
+kinematics) and their pixels ``uv`` in the microscope image, estimate ``T_cam_robot``:
+
+1. **Initialisation**: our EPnP (:func:`vitreo.estimation.epnp.solve_epnp`, Lepetit et al. 2009).
+   With a robust loss, a small consensus search first (EPnP on random 6-point subsets, the one
+   with most points within ``inlier_threshold_px``, then EPnP on those), because an EPnP over all
+   points is pulled far off by gross outliers and IRLS needs a start inside the basin.
+2. **Levenberg-Marquardt on se(3)** (eq. 17-22): residual ``r_i = project(T p_i) - uv_i`` (px),
+   the analytic left-perturbation Jacobian ``d r_i / d xi`` (:meth:`PinholeCamera.jacobian_pose`,
+   eq. 22 with its misprints fixed; the paper's error ``e = uv - project`` is its negative), update
+   ``T <- exp(delta_xi^) T`` with ``xi = [rho, phi]``, Marquardt damping ``lambda diag(H)``.
+3. **Robust loss** by iteratively re-weighted least squares on the per-point residual norm ``s``:
+   Huber (weight ``min(1, k / s)``) or Cauchy (weight ``1 / (1 + s^2 / k^2)``), ``k =
+   loss_scale_px``; the LM accepts a step only if the robust cost decreases.
+4. **Point refinement** (eq. 23, ``refine_points=True``): the robot-side points are unknowns too,
+   with a Gaussian prior of std ``point_prior_m`` around the kinematic positions (the robot's
+   motion error) and image noise of std ``pixel_noise_px``; the joint normal equations are solved
+   by the Schur complement on the 3x3 point blocks (vectorised over points).
+
+The result carries a covariance of the left perturbation (6x6; ``s^2 H^-1`` with ``s^2`` the
+residual variance, or the inverse of the full information when the points are refined) and an
+observability report (singular values of the Jacobian in a scaled, centroid-centred twist).
+
+Everything per point is vectorised: the LM loop has no Python loop over points.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vitreo.camera import PinholeCamera
+from vitreo.estimation.epnp import solve_epnp
+from vitreo.geometry.se3 import hat3, se3_exp
+
+FloatArray = NDArray[np.float64]
+LossName = Literal["l2", "huber", "cauchy"]
+
+#: Minimum number of correspondences (6 independent points give 12 equations for 6 unknowns and
+#: are the paper's minimum; EPnP itself needs 4).
+MIN_POINTS = 6
+#: Points whose second (third) principal extent is below this fraction of the largest are
+#: collinear (coplanar): the pose is then not determined (or needs a planar solver).
+DEGENERATE_EXTENT_RATIO = 1e-3
+#: A direction of the scaled Jacobian whose singular value is below this fraction of the
+#: largest is reported as weakly observable.
+WEAK_DIRECTION_RATIO = 0.1
+
+_AXIS = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class WeakDirection:
+    """A poorly determined direction of the pose.
+
+    Attributes:
+        vector: (6,) unit vector in the scaled, centroid-centred twist ``[rho_c / L, phi]``:
+            ``rho_c`` the translation of the points' centroid along the camera axes (m), ``L``
+            the RMS radius of the points about their centroid (m), ``phi`` a rotation about
+            the camera axes through the centroid (rad).
+        relative_strength: its singular value divided by the largest one (<= 1).
+        description: the vector in words, e.g. "translation along camera z".
+    """
+
+    vector: FloatArray
+    relative_strength: float
+    description: str
+
+
+@dataclass(frozen=True)
+class Observability:
+    """How well the data determine each direction of the pose.
+
+    The Jacobian is expressed in the twist ``[rho_c / L, phi]`` (see :class:`WeakDirection`), in
+    which a unit of translation and a unit of rotation move the points about equally; its
+    singular values (px per unit) and right singular vectors (rows of ``directions``, strongest
+    first) describe the information; ``condition_number`` is the ratio of the extreme ones.
+    """
+
+    condition_number: float
+    singular_values: FloatArray
+    directions: FloatArray
+    length_scale_m: float
+    weak: tuple[WeakDirection, ...]
+    summary: str
+
+
+@dataclass(frozen=True)
+class Registration:
+    """Result of :func:`register_camera_to_robot`.
+
+    Attributes:
+        T_cam_robot: (4, 4) maps robot-frame points (m) into the microscope camera frame.
+        R: (3, 3) its rotation. t: (3,) its translation (m).
+        residuals_px: (N,) reprojection error norm per point (px), against the refined points
+            when ``refine_points``.
+        rms_px: RMS of ``residuals_px`` over the inliers.
+        iterations: LM iterations taken. converged: the step/cost tolerance was met.
+        covariance: (6, 6) covariance of the left perturbation ``xi = [rho (m), phi (rad)]``.
+        observability: see :class:`Observability`.
+        refined_p_robot: (N, 3) refined robot-side points (m), or None.
+        inlier_mask: (N,) True for points within ``inlier_threshold_px`` (robust loss) or all True
+            (``l2``).
+        loss: the loss used.
+    """
+
+    T_cam_robot: FloatArray
+    R: FloatArray
+    t: FloatArray
+    residuals_px: FloatArray
+    rms_px: float
+    iterations: int
+    converged: bool
+    covariance: FloatArray
+    observability: Observability
+    refined_p_robot: FloatArray | None
+    inlier_mask: NDArray[np.bool_]
+    loss: str
+
+
+# -- input checks ------------------------------------------------------------------------------
+
+
+def _check_inputs(p_robot: ArrayLike, uv: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    p = np.asarray(p_robot, dtype=float)
+    q = np.asarray(uv, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"p_robot must have shape (N, 3), got {p.shape}")
+    if q.ndim != 2 or q.shape[1] != 2:
+        raise ValueError(f"uv must have shape (N, 2), got {q.shape}")
+    if len(p) != len(q):
+        raise ValueError(f"p_robot has {len(p)} points but uv has {len(q)}")
+    if len(p) < MIN_POINTS:
+        raise ValueError(f"registration needs at least {MIN_POINTS} points, got {len(p)}")
+    for name, a in (("p_robot", p), ("uv", q)):
+        bad = ~np.isfinite(a)
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            raise ValueError(f"{name} contains non-finite values (first at point {i}, column {j})")
+    s = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
+    if s[0] <= 0.0 or s[1] < DEGENERATE_EXTENT_RATIO * s[0]:
+        raise ValueError(
+            f"p_robot: the {len(p)} points are collinear (principal extents {s.tolist()} m); "
+            "registration needs non-coplanar points"
+        )
+    if s[2] < DEGENERATE_EXTENT_RATIO * s[0]:
+        raise ValueError(
+            f"p_robot: the {len(p)} points are coplanar (thickness {s[2]:.3g} vs extent "
+            f"{s[0]:.3g}, ratio < {DEGENERATE_EXTENT_RATIO}); "
+            "registration needs non-coplanar points"
+        )
+    return p, q
+
+
+def _check_in_front(T: FloatArray, p: FloatArray, when: str) -> None:
+    z = p @ T[2, :3] + T[2, 3]
+    behind = z <= 0.0
+    if behind.any():
+        raise ValueError(
+            f"{when}: {int(behind.sum())} of {len(p)} points are behind the camera "
+            f"(first: point {int(np.argmax(behind))}, z = {z[np.argmax(behind)]:.4g} m); "
+            "no pose puts every point in front of the camera"
+        )
+
+
+# -- residuals, robust weights -----------------------------------------------------------------
+
+
+def _residuals(T: FloatArray, p: FloatArray, uv: FloatArray, K: FloatArray) -> FloatArray:
+    """(N, 2) ``project(T p) - uv`` (px); no checks (points are in front)."""
+    p_cam = p @ T[:3, :3].T + T[:3, 3]
+    x = p_cam[:, 0] / p_cam[:, 2]
+    y = p_cam[:, 1] / p_cam[:, 2]
+    return np.column_stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]]) - uv
+
+
+def pose_jacobian(K: FloatArray, p_cam: FloatArray) -> FloatArray:
+    """(N, 2, 6) ``d project / d delta_xi`` of camera-frame points (N, 3), no checks.
+
+    The same matrix as :meth:`PinholeCamera.jacobian_pose` (tested equal), written out entry by
+    entry because it sits in the LM loop: one pass, no batched 2x3 @ 3x6 products.
+    """
+    fx, s, fy = K[0, 0], K[0, 1], K[1, 1]
+    x, y = p_cam[:, 0], p_cam[:, 1]
+    iz = 1.0 / p_cam[:, 2]
+    xn, yn = x * iz, y * iz
+    J = np.empty((len(p_cam), 2, 6))
+    # row v: fy * [1/z, -y/z^2] on (y, z) of d p_cam = [I, -p^] d xi
+    J[:, 1, 0] = 0.0
+    J[:, 1, 1] = fy * iz
+    J[:, 1, 2] = -fy * yn * iz
+    J[:, 1, 3] = -fy * (1.0 + yn * yn)
+    J[:, 1, 4] = fy * xn * yn
+    J[:, 1, 5] = fy * xn
+    # row u: fx * [1/z, 0, -x/z^2] + s * [0, 1/z, -y/z^2]
+    J[:, 0, 0] = fx * iz
+    J[:, 0, 1] = s * iz
+    J[:, 0, 2] = -(fx * xn + s * yn) * iz
+    J[:, 0, 3] = -fx * xn * yn - s * (1.0 + yn * yn)
+    J[:, 0, 4] = fx * (1.0 + xn * xn) + s * xn * yn
+    J[:, 0, 5] = -fx * yn + s * xn
+    return J
+
+
+def robust_weights(norms_px: FloatArray, loss: str, scale_px: float) -> FloatArray:
+    """IRLS weights ``rho'(s) / s`` of the per-point residual norms ``s`` (px). (N,) -> (N,)."""
+    if loss == "l2":
+        return np.ones_like(norms_px)
+    if loss == "huber":
+        return np.minimum(1.0, scale_px / np.maximum(norms_px, 1e-300))
+    if loss == "cauchy":
+        return 1.0 / (1.0 + (norms_px / scale_px) ** 2)
+    raise ValueError(f"loss must be 'l2', 'huber' or 'cauchy', got {loss!r}")
+
+
+def robust_cost(norms_px: FloatArray, loss: str, scale_px: float) -> float:
+    """Total robust cost ``sum rho(s_i)`` (px^2), with ``rho(s) = s^2 / 2`` for l2."""
+    s = norms_px
+    k = scale_px
+    if loss == "l2":
+        return float(0.5 * (s @ s))
+    if loss == "huber":
+        return float(np.where(s <= k, 0.5 * s * s, k * s - 0.5 * k * k).sum())
+    if loss == "cauchy":
+        return float(0.5 * k * k * np.log1p((s / k) ** 2).sum())
+    raise ValueError(f"loss must be 'l2', 'huber' or 'cauchy', got {loss!r}")
+
+
+# -- initialisation ----------------------------------------------------------------------------
+
+
+def _consensus_init(
+    p: FloatArray,
+    uv: FloatArray,
+    camera: PinholeCamera,
+    threshold_px: float,
+    rng: np.random.Generator,
+    max_hypotheses: int,
+    confidence: float = 0.999,
+) -> FloatArray:
+    """EPnP on random 6-point subsets; EPnP again on the largest consensus set. -> (4, 4)."""
+    n = len(p)
+    best_count, best_mask = -1, np.ones(n, dtype=bool)
+    needed, k = max_hypotheses, 0
+    while k < needed:
+        k += 1
+        idx = rng.choice(n, MIN_POINTS, replace=False)
+        T = solve_epnp(p[idx], uv[idx], camera)
+        z = p @ T[2, :3] + T[2, 3]
+        if np.any(z <= 0):
+            continue
+        mask = np.linalg.norm(_residuals(T, p, uv, camera.K), axis=1) <= threshold_px
+        count = int(mask.sum())
+        if count > best_count:
+            best_count, best_mask = count, mask
+            w = count / n
+            if w >= 1.0:
+                break
+            p_good = w**MIN_POINTS
+            if p_good > 0:
+                needed = min(
+                    max_hypotheses, math.ceil(math.log(1 - confidence) / math.log1p(-p_good))
+                )
+    if best_count < MIN_POINTS:
+        return solve_epnp(p, uv, camera)
+    return solve_epnp(p[best_mask], uv[best_mask], camera)
+
+
+# -- LM ----------------------------------------------------------------------------------------
+
+
+def _lm_pose(
+    T: FloatArray,
+    p: FloatArray,
+    uv: FloatArray,
+    camera: PinholeCamera,
+    loss: str,
+    scale_px: float,
+    max_iterations: int,
+    tolerance: float,
+) -> tuple[FloatArray, int, bool]:
+    """LM (IRLS for robust losses) on the left perturbation of T. -> T, iterations, converged."""
+    K = camera.K
+    lam = 1e-6  # the EPnP start is close: begin almost Gauss-Newton
+    r = _residuals(T, p, uv, K)
+    norms = np.sqrt((r * r).sum(axis=1))
+    cost = robust_cost(norms, loss, scale_px)
+    converged = False
+    it = 0
+    for it in range(1, max_iterations + 1):  # noqa: B007
+        w = robust_weights(norms, loss, scale_px)
+        J = pose_jacobian(camera.K, p @ T[:3, :3].T + T[:3, 3])  # (N, 2, 6)
+        Jw = J * w[:, None, None]
+        H = np.einsum("nai,naj->ij", Jw, J)
+        g = np.einsum("nai,na->i", Jw, r)
+        d = np.diag(H).copy()
+        step_taken = False
+        while lam < 1e12:
+            delta = np.linalg.solve(H + lam * np.diag(d), -g)
+            T_new = se3_exp(delta) @ T
+            z = p @ T_new[2, :3] + T_new[2, 3]
+            if np.all(z > 0):
+                r_new = _residuals(T_new, p, uv, K)
+                norms_new = np.sqrt((r_new * r_new).sum(axis=1))
+                cost_new = robust_cost(norms_new, loss, scale_px)
+                if cost_new <= cost:
+                    step_taken = True
+                    break
+            lam *= 10.0
+        if not step_taken:
+            converged = True  # no descent direction left at machine precision
+            break
+        small_step = (
+            float(np.sqrt(delta @ (d * delta))) <= tolerance * max(math.sqrt(2.0 * cost), 1e-12)
+            or cost - cost_new <= tolerance * cost
+        )
+        T, r, norms, cost = T_new, r_new, norms_new, cost_new
+        lam = max(lam / 10.0, 1e-12)
+        if small_step:
+            converged = True
+            break
+    return T, it, converged
+
+
+def _lm_pose_points(
+    T: FloatArray,
+    p0: FloatArray,
+    uv: FloatArray,
+    camera: PinholeCamera,
+    loss: str,
+    scale_px: float,
+    pixel_noise_px: float,
+    point_prior_m: float,
+    max_iterations: int,
+    tolerance: float,
+) -> tuple[FloatArray, FloatArray, int, bool, FloatArray]:
+    """Joint LM over the pose and the robot-side points (eq. 23), Schur complement on points.
+
+    Cost ``sum w_i |r_i|^2 / (2 s_px^2) + sum |p_i - p0_i|^2 / (2 s_p^2)``.
+    Returns T, refined points (N, 3), iterations, converged, pose information matrix (6, 6).
+    """
+    K = camera.K
+    a = 1.0 / pixel_noise_px**2
+    b = 1.0 / point_prior_m**2
+    n = len(p0)
+    eye3 = np.eye(3)
+    p = p0.copy()
+
+    def total_cost(T_: FloatArray, p_: FloatArray) -> tuple[float, FloatArray, FloatArray]:
+        r_ = _residuals(T_, p_, uv, K)
+        norms_ = np.sqrt((r_ * r_).sum(axis=1))
+        dp = p_ - p0
+        c = a * robust_cost(norms_, loss, scale_px) + 0.5 * b * float((dp * dp).sum())
+        return c, r_, norms_
+
+    cost, r, norms = total_cost(T, p)
+    lam = 1e-3
+    converged = False
+    it = 0
+    S_info = np.eye(6)
+    for it in range(1, max_iterations + 1):  # noqa: B007
+        w = robust_weights(norms, loss, scale_px) * a
+        R = T[:3, :3]
+        p_cam = p @ R.T + T[:3, 3]
+        Jx = camera.jacobian_pose(p_cam)  # (N, 2, 6)
+        Jp = camera.jacobian_p_cam(p_cam) @ R  # (N, 2, 3)
+        Jxw = Jx * w[:, None, None]
+        Jpw = Jp * w[:, None, None]
+        Hxx = np.einsum("nai,naj->ij", Jxw, Jx)
+        Hxp = np.einsum("nai,naj->nij", Jxw, Jp)  # (N, 6, 3)
+        Hpp = np.einsum("nai,naj->nij", Jpw, Jp) + b * eye3  # (N, 3, 3)
+        gx = np.einsum("nai,na->i", Jxw, r)
+        gp = np.einsum("nai,na->ni", Jpw, r) + b * (p - p0)
+        dx = np.diag(Hxx).copy()
+        dp_diag = np.diagonal(Hpp, axis1=1, axis2=2).copy()  # (N, 3)
+        step_taken = False
+        while lam < 1e12:
+            Hpp_d = Hpp + lam * dp_diag[:, :, None] * eye3
+            Hpp_inv = np.linalg.inv(Hpp_d)
+            HxpHi = Hxp @ Hpp_inv  # (N, 6, 3)
+            S = Hxx + lam * np.diag(dx) - np.einsum("nij,nkj->ik", HxpHi, Hxp)
+            rhs = -gx + np.einsum("nij,nj->i", HxpHi, gp)
+            delta = np.linalg.solve(S, rhs)
+            dpts = -np.einsum("nij,nj->ni", Hpp_inv, gp + np.einsum("nij,i->nj", Hxp, delta))
+            T_new = se3_exp(delta) @ T
+            p_new = p + dpts
+            z = p_new @ T_new[2, :3] + T_new[2, 3]
+            if np.all(z > 0):
+                cost_new, r_new, norms_new = total_cost(T_new, p_new)
+                if cost_new <= cost:
+                    step_taken = True
+                    break
+            lam *= 10.0
+        if not step_taken:
+            converged = True
+            break
+        small = cost - cost_new <= tolerance * cost
+        T, p, r, norms, cost = T_new, p_new, r_new, norms_new, cost_new
+        lam = max(lam / 10.0, 1e-12)
+        if small:
+            converged = True
+            break
+    # pose information at the solution, points marginalised (undamped Schur complement)
+    w = robust_weights(norms, loss, scale_px) * a
+    R = T[:3, :3]
+    p_cam = p @ R.T + T[:3, 3]
+    Jx = camera.jacobian_pose(p_cam)
+    Jp = camera.jacobian_p_cam(p_cam) @ R
+    Jxw = Jx * w[:, None, None]
+    Hxx = np.einsum("nai,naj->ij", Jxw, Jx)
+    Hxp = np.einsum("nai,naj->nij", Jxw, Jp)
+    Hpp = np.einsum("nai,naj->nij", Jp * w[:, None, None], Jp) + b * eye3
+    S_info = Hxx - np.einsum("nij,njk,nlk->il", Hxp, np.linalg.inv(Hpp), Hxp)
+    del n
+    return T, p, it, converged, S_info
+
+
+# -- covariance and observability --------------------------------------------------------------
+
+
+def _describe(v: FloatArray) -> str:
+    parts = []
+    order = np.argsort(-np.abs(v))
+    for i in order:
+        if abs(v[i]) < 0.3:
+            break
+        kind = "translation along" if i < 3 else "rotation about"
+        sign = "-" if v[i] < 0 and parts else ""
+        parts.append(f"{sign}{kind} camera {_AXIS[i % 3]} ({abs(v[i]):.2f})")
+    return " + ".join(parts) if parts else "mixed direction"
+
+
+def observability(
+    T: FloatArray, p: FloatArray, camera: PinholeCamera, weights: FloatArray | None = None
+) -> Observability:
+    """Observability of the pose from points ``p`` (N, 3) seen through ``T`` (see the class doc)."""
+    p_cam = p @ T[:3, :3].T + T[:3, 3]
+    c = p_cam.mean(axis=0)
+    L = float(np.sqrt(((p_cam - c) ** 2).sum(axis=1).mean()))
+    J = camera.jacobian_pose(p_cam)  # (N, 2, 6) in the left twist at the camera origin
+    # a twist about the centroid moves p by rho_c + phi x (p - c): the origin twist has
+    # rho_o = rho_c - phi x c = L rho_s + hat(c) phi, phi unchanged.
+    A = np.zeros((6, 6))
+    A[:3, :3] = np.eye(3) * L
+    A[:3, 3:] = hat3(c)
+    A[3:, 3:] = np.eye(3)
+    Js = (J @ A).reshape(-1, 6)
+    if weights is not None:
+        Js = Js * np.repeat(np.sqrt(weights), 2)[:, None]
+    _, s, Vt = np.linalg.svd(Js, full_matrices=False)
+    cond = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+    weak = tuple(
+        WeakDirection(Vt[i].copy(), float(s[i] / s[0]), _describe(Vt[i]))
+        for i in range(6)
+        if s[i] < WEAK_DIRECTION_RATIO * s[0]
+    )
+    if weak:
+        summary = f"condition number {cond:.3g}; weak: " + "; ".join(
+            f"{w.description} at {w.relative_strength:.2g} of the strongest" for w in weak
+        )
+    else:
+        summary = f"condition number {cond:.3g}; every direction well observed"
+    return Observability(cond, s, Vt, L, weak, summary)
+
+
+def _inverse(H: FloatArray) -> FloatArray:
+    """Inverse of a symmetric information matrix; pseudo-inverse if it is singular."""
+    try:
+        return np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(H)
+
+
+# -- the solver --------------------------------------------------------------------------------
+
+
+def register_camera_to_robot(
+    p_robot: ArrayLike,
+    uv: ArrayLike,
+    camera: PinholeCamera,
+    *,
+    loss: LossName = "l2",
+    loss_scale_px: float = 1.0,
+    refine_points: bool = False,
+    point_prior_m: float = 20e-6,
+    pixel_noise_px: float = 0.5,
+    max_iterations: int = 50,
+    tolerance: float = 1e-8,
+    inlier_threshold_px: float | None = None,
+    max_hypotheses: int = 100,
+    rng: np.random.Generator | None = None,
+) -> Registration:
+    """Estimate ``T_cam_robot`` from tool-tip positions and their pixels (paper 000, Sec. II-D).
+
+    Args:
+        p_robot: (N, 3) tool-tip positions in the robot frame (m), N >= 6, not coplanar.
+        uv: (N, 2) their pixels in the microscope image.
+        camera: the microscope's intrinsics.
+        loss: "l2" (eq. 17), or "huber" / "cauchy" (IRLS) against mismatched tracks.
+        loss_scale_px: the robust loss's scale ``k`` (px); ~2 x the pixel noise std.
+        refine_points: also refine the robot-side points (eq. 23).
+        point_prior_m: std (m) of the robot's motion error: the prior of eq. (23) refinement.
+        pixel_noise_px: std (px) of the image noise, weighting eq. (23) against the prior.
+        max_iterations: LM iterations at most.
+        tolerance: relative cost decrease (and scaled step) below which LM stops.
+        inlier_threshold_px: residual (px) within which a point counts as an inlier (robust
+            losses: consensus initialisation and ``inlier_mask``); default ``3 * loss_scale_px``.
+        max_hypotheses: most EPnP subsets tried by the robust initialisation.
+        rng: randomness of the robust initialisation; default ``numpy.random.default_rng(0)``.
+
+    Raises:
+        ValueError: fewer than 6 points, mismatched shapes, non-finite values, collinear or
+            coplanar points, a non-positive scale or prior, or points behind the camera for
+            every pose found (before or after the solve).
+    """
+    p, q = _check_inputs(p_robot, uv)
+    for name, value in (
+        ("loss_scale_px", loss_scale_px),
+        ("point_prior_m", point_prior_m),
+        ("pixel_noise_px", pixel_noise_px),
+        ("tolerance", tolerance),
+    ):
+        if not (value > 0 and math.isfinite(value)):
+            raise ValueError(f"{name} must be positive and finite, got {value}")
+    if loss not in ("l2", "huber", "cauchy"):
+        raise ValueError(f"loss must be 'l2', 'huber' or 'cauchy', got {loss!r}")
+    if max_iterations < 1:
+        raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+    threshold = 3.0 * loss_scale_px if inlier_threshold_px is None else inlier_threshold_px
+    if loss == "l2":
+        T0 = solve_epnp(p, q, camera)
+    else:
+        gen = np.random.default_rng(0) if rng is None else rng
+        T0 = _consensus_init(p, q, camera, threshold, gen, max_hypotheses)
+    _check_in_front(T0, p, "EPnP initialisation")
+
+    if refine_points:
+        T, p_ref, iterations, converged, info = _lm_pose_points(
+            T0, p, q, camera, loss, loss_scale_px, pixel_noise_px, point_prior_m,
+            max_iterations, tolerance,
+        )  # fmt: skip
+        _check_in_front(T, p_ref, "after the solve")
+        covariance = _inverse(info)
+        p_eval = p_ref
+    else:
+        T, iterations, converged = _lm_pose(
+            T0, p, q, camera, loss, loss_scale_px, max_iterations, tolerance
+        )
+        _check_in_front(T, p, "after the solve")
+        p_ref = None
+        p_eval = p
+
+    res = np.linalg.norm(_residuals(T, p_eval, q, camera.K), axis=1)
+    weights = robust_weights(res, loss, loss_scale_px)
+    inliers = np.ones(len(p), dtype=bool) if loss == "l2" else res <= threshold
+    n_in = int(inliers.sum())
+    rms = float(np.sqrt(np.mean(res[inliers] ** 2))) if n_in else math.inf
+    if not refine_points:
+        J = camera.jacobian_pose(p @ T[:3, :3].T + T[:3, 3])
+        H = np.einsum("nai,naj->ij", J * weights[:, None, None], J)
+        dof = max(2.0 * float(weights.sum()) - 6.0, 1.0)
+        s2 = float((weights * res * res).sum()) / dof
+        covariance = s2 * _inverse(H)
+    return Registration(
+        T_cam_robot=T,
+        R=T[:3, :3].copy(),
+        t=T[:3, 3].copy(),
+        residuals_px=res,
+        rms_px=rms,
+        iterations=iterations,
+        converged=converged,
+        covariance=covariance,
+        observability=observability(T, p_eval, camera, weights),
+        refined_p_robot=p_ref,
+        inlier_mask=inliers,
+        loss=loss,
+    )
