@@ -54,8 +54,11 @@ class EyeConfig(StrictModel):
     diameter_mm: float = Field(24.0, ge=19.9, le=27.1, description="sphere diameter")
     #: ellipsoid diameters (transverse = eye x, sagittal = eye y, axial = eye z), mm.
     ellipsoid_mm: tuple[float, float, float] = (24.0, 24.0, 24.0)
-    centre_world_m: tuple[float, float, float] = (0.50, 0.0, 0.20)
-    yaw_deg: float = Field(-135.0, ge=-180.0, le=180.0, description="eye frame yaw about world z")
+    #: Where the eye sits in the Panda base frame, and its yaw: chosen (by a reachability scan of
+    #: the reference path under +-5 deg eye rotations) so that the whole path stays >= 0.3 rad
+    #: inside the Panda's joint limits with an elbow-up arm; see docs/intravitreal.md.
+    centre_world_m: tuple[float, float, float] = (0.50, 0.0, 0.45)
+    yaw_deg: float = Field(-90.0, ge=-180.0, le=180.0, description="eye frame yaw about world z")
     iris_diameter_mm: float = Field(12.0, ge=10.0, le=13.0)
     pupil_fraction: float = Field(0.5, ge=0.1, le=0.8, description="pupil / iris diameter")
     cornea_radius_mm: float = Field(7.8, ge=6.5, le=9.0, description="corneal curvature radius")

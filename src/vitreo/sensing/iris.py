@@ -36,8 +36,10 @@ values, never a wrong number.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -240,3 +242,131 @@ def analytic_features(
     values, valid = analytic_features_batch(config, T[None], eye_rotation)
     reason = "" if valid[0] else "iris or marker not fully visible (analytic model)"
     return FeatureVector(values[0], bool(valid[0]), reason)
+
+
+# -- rendered / camera frames ---------------------------------------------------------------------
+
+#: HSV thresholds (OpenCV: H in [0, 180), S and V in [0, 255]) of the simplified eye's colours.
+RED_HSV = ((0, 120, 60), (10, 255, 255), (170, 120, 60), (180, 255, 255))
+BLUE_HSV = ((100, 120, 60), (135, 255, 255))
+GREEN_HSV = ((40, 120, 60), (85, 255, 255))
+#: Smallest marker blob (px) accepted.
+MIN_MARKER_PX = 3
+#: An iris mask that fills less than this fraction of its fitted ellipse is called occluded.
+MIN_FILL_FRACTION = 0.93
+
+
+@dataclass(frozen=True)
+class CameraFeatures:
+    """Seven features of one camera frame (see module docstring); NaN when not ``valid``."""
+
+    values: FloatArray
+    valid: bool
+    reason: str = ""
+
+
+def segment(rgb: NDArray[np.uint8]) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+    """Colour-threshold masks (uint8 0/255) of the iris disc (red iris + blue pupil) and of the
+    green orientation marker, from an RGB frame (H, W, 3)."""
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    red = cv2.inRange(hsv, RED_HSV[0], RED_HSV[1]) | cv2.inRange(hsv, RED_HSV[2], RED_HSV[3])
+    blue = cv2.inRange(hsv, BLUE_HSV[0], BLUE_HSV[1])
+    green = cv2.inRange(hsv, GREEN_HSV[0], GREEN_HSV[1])
+    return red | blue, green
+
+
+def iris_edge_points(iris_mask: NDArray[np.uint8]) -> tuple[FloatArray | None, str]:
+    """Edge pixels (P, 2) ``(u, v)`` of the largest iris blob, or ``(None, reason)``.
+
+    The contour of a binary mask runs through the centres of its boundary pixels, half a pixel
+    inside the true edge; the contour of the mask dilated by one pixel runs half a pixel outside.
+    Both are returned together, so a least-squares fit sees an unbiased edge.
+    """
+    contours, _ = cv2.findContours(iris_mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return None, "iris not found"
+    k = int(np.argmax([cv2.contourArea(c) for c in contours]))
+    inner = contours[k][:, 0, :]
+    h, w = iris_mask.shape
+    if inner[:, 0].min() <= 0 or inner[:, 1].min() <= 0 or inner[:, 0].max() >= w - 1:
+        return None, "iris touches the image border"
+    if inner[:, 1].max() >= h - 1:
+        return None, "iris touches the image border"
+    blob = np.zeros_like(iris_mask)
+    cv2.drawContours(blob, contours, k, 255, thickness=cv2.FILLED)
+    outer_c, _ = cv2.findContours(
+        cv2.dilate(blob, np.ones((3, 3), np.uint8)), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+    )
+    outer = max(outer_c, key=cv2.contourArea)[:, 0, :]
+    return np.vstack([inner, outer]).astype(float), ""
+
+
+def fit_conic(x: FloatArray, y: FloatArray) -> FloatArray:
+    """Least-squares conic ``x^2 + c1 xy + c2 y^2 + c3 x + c4 y + c5 = 0`` through points (P,),
+    (P,): solves ``[xy, y^2, x, y, 1] c = -x^2``. Returns ``(c1..c5)`` (5,)."""
+    A = np.column_stack([x * y, y * y, x, y, np.ones_like(x)])
+    c, *_ = np.linalg.lstsq(A, -x * x, rcond=None)
+    return c
+
+
+def camera_features(config: EyeSceneConfig, rgb: NDArray[np.uint8]) -> CameraFeatures:
+    """The seven features of one RGB frame (H, W, 3), or an invalid result saying why."""
+    nan = np.full(FEATURES_PER_CAMERA, np.nan)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"frame must be an RGB uint8 image (H, W, 3), got {rgb.shape} {rgb.dtype}")
+    h, w = rgb.shape[:2]
+    iris_mask, marker_mask = segment(rgb)
+    pts, reason = iris_edge_points(iris_mask)
+    if pts is None:
+        return CameraFeatures(nan, False, reason)
+    u0, v0, s = image_scaling(w, h)
+    conic = fit_conic((pts[:, 0] - u0) / s, (pts[:, 1] - v0) / s)
+    centre, minor = conic_centre_and_minor_axis(conic)
+    if not np.isfinite(minor) or minor * s < config.min_iris_px:
+        return CameraFeatures(nan, False, "iris too small or not an ellipse")
+    # Occlusion: the blob must fill its fitted ellipse.
+    c1, c2 = conic[0], conic[1]
+    det = c2 - 0.25 * c1 * c1
+    f0 = conic[4] + 0.5 * (conic[2] * centre[0] + conic[3] * centre[1])
+    ellipse_area_px = math.pi * (-f0) / math.sqrt(det) * s * s
+    if cv2.countNonZero(iris_mask) < MIN_FILL_FRACTION * ellipse_area_px:
+        return CameraFeatures(nan, False, "iris occluded (blob does not fill its ellipse)")
+    m = cv2.moments(marker_mask, binaryImage=True)
+    if m["m00"] < MIN_MARKER_PX:
+        return CameraFeatures(nan, False, "orientation marker not found")
+    mx = (m["m10"] / m["m00"] - u0) / s
+    my = (m["m01"] / m["m00"] - v0) / s
+    d = centre - np.array([mx, my])
+    values = np.concatenate([conic, [math.atan2(d[1], d[0]), math.hypot(d[0], d[1])]])
+    return CameraFeatures(values, True)
+
+
+def features_from_images(
+    config: EyeSceneConfig, rgb_left: NDArray[np.uint8], rgb_right: NDArray[np.uint8]
+) -> FeatureVector:
+    """The 14 features of a stereo pair of RGB frames (left camera first)."""
+    left = camera_features(config, rgb_left)
+    right = camera_features(config, rgb_right)
+    if left.valid and right.valid:
+        return FeatureVector(np.concatenate([left.values, right.values]), True)
+    reasons = [f"{n}: {c.reason}" for n, c in (("left", left), ("right", right)) if not c.valid]
+    return FeatureVector(np.full(N_FEATURES, np.nan), False, "; ".join(reasons))
+
+
+def ellipse_parameters(conic: ArrayLike, width: int, height: int) -> FloatArray:
+    """Geometric form of a feature conic ``(c1..c5)`` in pixels: ``(u_c, v_c, a, b, theta)``
+    (centre px, semi-major and semi-minor axes px, major-axis angle rad in (-pi/2, pi/2]).
+    Used to state the rendered-vs-analytic tolerance in pixels."""
+    c = np.asarray(conic, dtype=float)
+    u0, v0, s = image_scaling(width, height)
+    centre, minor = conic_centre_and_minor_axis(c)
+    M = np.array([[1.0, c[0] / 2], [c[0] / 2, c[1]]])
+    f0 = c[4] + 0.5 * (c[2] * centre[0] + c[3] * centre[1])
+    lam, vec = np.linalg.eigh(M)
+    a_major = math.sqrt(-f0 / lam[0]) * s
+    theta = math.atan2(vec[1, 0], vec[0, 0])
+    if theta <= -math.pi / 2:
+        theta += math.pi
+    elif theta > math.pi / 2:
+        theta -= math.pi
+    return np.array([centre[0] * s + u0, centre[1] * s + v0, a_major, float(minor) * s, theta])

@@ -1,0 +1,230 @@
+"""The MuJoCo model of the intravitreal-injection scene (paper 001, Sec. 2.1 and 3.2).
+
+Built from an :class:`~vitreo.sensing.eye_geometry.EyeSceneConfig` (re-exported here), so the
+rendered scene and the analytic feature model share one geometry:
+
+* the eyeball: a white sclera mesh (the ellipsoid with the corneal cap cut away, visual only) and
+  an invisible collision ellipsoid (group 3);
+* the iris: a red disc of the iris diameter in the limbus plane; the pupil: a blue disc
+  (``pupil_fraction`` of the iris) just above it; the orientation marker: a small green disc on
+  the sclera at 45 deg inferotemporal; the cornea: a transparent sphere cap bulging in front of
+  the iris (collision geometry of the collision check);
+* the eye body rotates about its centre on two hinges (eye X, then eye Y) driven by critically
+  damped position servos (``servo.natural_frequency_hz``, command range ``servo.range_deg``);
+* the tool (needle tip frame) is a mocap body carrying the needle, the injector barrel and the two
+  cameras (``left``, ``right``), which :class:`SceneRenderer` renders with ``mujoco.Renderer``.
+
+Rendering is headless: ``MUJOCO_GL`` defaults to ``egl`` when unset (set before importing mujoco).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vitreo.geometry.sclerp import quaternion_from_matrix
+from vitreo.sensing.eye_geometry import (
+    EyeSceneConfig,
+    T_world_eye0,
+    cornea_centre_eye,
+    iris_radius_m,
+    limbus_height_m,
+    marker_eye,
+    outward_normal,
+    pupil_radius_m,
+    tool_geometry,
+)
+
+__all__ = ["EyeSceneConfig", "SceneRenderer", "build_model", "scene_xml"]
+
+FloatArray = NDArray[np.float64]
+
+#: RGBA colours of the simplified eye model (Sec. 3.2): red iris, blue pupil, white sclera.
+IRIS_RGBA = (0.85, 0.08, 0.08, 1.0)
+PUPIL_RGBA = (0.08, 0.12, 0.85, 1.0)
+MARKER_RGBA = (0.05, 0.75, 0.10, 1.0)
+SCLERA_RGBA = (0.92, 0.90, 0.86, 1.0)
+CORNEA_RGBA = (0.9, 0.95, 1.0, 0.08)
+#: Eye mass (kg): water-filled 24 mm sphere.
+EYE_MASS_KG = 0.0072
+#: Disc thickness (m) of the iris, pupil and marker geoms.
+_DISC_HALF_M = 2e-5
+
+
+def _fmt(v: ArrayLike) -> str:
+    return " ".join(f"{x:.9g}" for x in np.ravel(v))
+
+
+def _sclera_mesh(config: EyeSceneConfig, n_polar: int = 40, n_az: int = 72) -> tuple[str, str]:
+    """Vertices and faces of the ellipsoid with the cap above the limbus plane removed."""
+    a, b, c = config.eye.semi_axes_m
+    polar_l = math.acos(limbus_height_m(config) / c)
+    verts, faces = [], []
+    polars = np.linspace(polar_l, math.pi, n_polar)
+    azs = np.linspace(0.0, 2 * math.pi, n_az, endpoint=False)
+    for th in polars[:-1]:
+        for az in azs:
+            verts.append(
+                (a * math.sin(th) * math.cos(az), b * math.sin(th) * math.sin(az), c * math.cos(th))
+            )
+    verts.append((0.0, 0.0, -c))  # south pole
+    south = len(verts) - 1
+    rings = n_polar - 1
+    for i in range(rings - 1):
+        for j in range(n_az):
+            p0 = i * n_az + j
+            p1 = i * n_az + (j + 1) % n_az
+            p2 = (i + 1) * n_az + j
+            p3 = (i + 1) * n_az + (j + 1) % n_az
+            faces += [(p0, p2, p1), (p1, p2, p3)]
+    last = (rings - 1) * n_az
+    for j in range(n_az):
+        faces.append((last + j, south, last + (j + 1) % n_az))
+    return _fmt(np.array(verts)), " ".join(f"{i} {j} {k}" for i, j, k in faces)
+
+
+def _mj_camera_quat(R_tip_cam_cv: FloatArray) -> FloatArray:
+    """MuJoCo camera quaternion: MuJoCo cameras look along -z with +y up, OpenCV ones along +z
+    with +y down, so ``R_mj = R_cv diag(1, -1, -1)``."""
+    return quaternion_from_matrix(R_tip_cam_cv @ np.diag([1.0, -1.0, -1.0]))
+
+
+def scene_xml(config: EyeSceneConfig) -> str:
+    """The MJCF text of the scene."""
+    eye = config.eye
+    a, b, c = eye.semi_axes_m
+    T0 = T_world_eye0(config)
+    z_l = limbus_height_m(config)
+    r_iris, r_pupil = iris_radius_m(config), pupil_radius_m(config)
+    M = marker_eye(config)
+    n_M = outward_normal(config, M)
+    quat_M = quaternion_from_matrix(_frame_with_z(n_M))
+    cc = cornea_centre_eye(config)
+    verts, faces = _sclera_mesh(config)
+    geo = tool_geometry(config)
+    cam = config.camera
+    fovy = math.degrees(2 * math.atan(cam.height / 2 / cam.focal_px))
+    r_eq = (a * b * c) ** (1 / 3)
+    inertia = 0.4 * EYE_MASS_KG * r_eq * r_eq
+    omega = 2 * math.pi * config.servo.natural_frequency_hz
+    kp, kv = inertia * omega * omega, 2 * inertia * omega
+    rng = math.radians(config.servo.range_deg)
+    needle = config.needle
+    cams_xml = "\n".join(
+        f'      <camera name="{name}" pos="{_fmt(T[:3, 3])}" quat="{_fmt(_mj_camera_quat(T[:3, :3]))}" '
+        f'fovy="{fovy:.9g}" resolution="{cam.width} {cam.height}"/>'
+        for name, T in zip(("left", "right"), geo.T_tip_cams, strict=True)
+    )
+    return f"""<mujoco model="intravitreal_injection">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="0.002" gravity="0 0 0"/>
+  <visual>
+    <global offwidth="{max(cam.width, 640)}" offheight="{max(cam.height, 480)}"/>
+    <headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
+    <quality offsamples="4"/>
+  </visual>
+  <asset>
+    <mesh name="sclera" vertex="{verts}" face="{faces}" inertia="shell"/>
+    <material name="sclera" rgba="{_fmt(SCLERA_RGBA)}" specular="0" shininess="0"/>
+    <material name="iris" rgba="{_fmt(IRIS_RGBA)}" specular="0" shininess="0"/>
+    <material name="pupil" rgba="{_fmt(PUPIL_RGBA)}" specular="0" shininess="0"/>
+    <material name="marker" rgba="{_fmt(MARKER_RGBA)}" specular="0" shininess="0"/>
+    <material name="cornea" rgba="{_fmt(CORNEA_RGBA)}" specular="0" shininess="0"/>
+    <material name="steel" rgba="0.6 0.6 0.65 1" specular="0.2"/>
+  </asset>
+  <worldbody>
+    <light directional="true" pos="0 0 1" dir="0 0 -1" diffuse="0.4 0.4 0.4" specular="0 0 0"/>
+    <body name="eye_base" pos="{_fmt(T0[:3, 3])}" quat="{_fmt(quaternion_from_matrix(T0[:3, :3]))}">
+      <body name="eye_x">
+        <joint name="eye_rx" type="hinge" axis="1 0 0" range="{-2 * rng} {2 * rng}"/>
+        <inertial pos="0 0 0" mass="{EYE_MASS_KG * 0.01}" diaginertia="{_fmt([inertia * 0.01] * 3)}"/>
+        <body name="eye">
+          <joint name="eye_ry" type="hinge" axis="0 1 0" range="{-2 * rng} {2 * rng}"/>
+          <inertial pos="0 0 0" mass="{EYE_MASS_KG}" diaginertia="{_fmt([inertia] * 3)}"/>
+          <geom name="sclera" type="mesh" mesh="sclera" material="sclera" contype="0" conaffinity="0" mass="0"/>
+          <geom name="eyeball" type="ellipsoid" size="{_fmt([a, b, c])}" group="3" rgba="1 1 1 0"
+                contype="0" conaffinity="0" mass="0"/>
+          <geom name="iris" type="cylinder" size="{r_iris:.9g} {_DISC_HALF_M}" pos="0 0 {z_l - _DISC_HALF_M:.9g}"
+                material="iris" contype="0" conaffinity="0" mass="0"/>
+          <geom name="pupil" type="cylinder" size="{r_pupil:.9g} {_DISC_HALF_M}" pos="0 0 {z_l + _DISC_HALF_M:.9g}"
+                material="pupil" contype="0" conaffinity="0" mass="0"/>
+          <geom name="marker" type="cylinder" size="{eye.marker_radius_mm / 1e3:.9g} {_DISC_HALF_M}"
+                pos="{_fmt(M + n_M * 1.5 * _DISC_HALF_M)}" quat="{_fmt(quat_M)}" material="marker"
+                contype="0" conaffinity="0" mass="0"/>
+          <geom name="cornea" type="sphere" size="{eye.cornea_radius_mm / 1e3:.9g}" pos="{_fmt(cc)}"
+                material="cornea" contype="0" conaffinity="0" mass="0"/>
+        </body>
+      </body>
+    </body>
+    <body name="tool" mocap="true" pos="0 0 1">
+      <geom name="needle" type="capsule" fromto="0 0 {-needle.exposed_length_m:.9g} 0 0 0"
+            size="{needle.radius_m:.9g}" material="steel" contype="0" conaffinity="0"/>
+      <geom name="injector" type="cylinder" size="0.004 0.02"
+            pos="0 0 {-needle.exposed_length_m - 0.02:.9g}" material="steel" contype="0" conaffinity="0"/>
+{cams_xml}
+    </body>
+  </worldbody>
+  <actuator>
+    <position name="servo_rx" joint="eye_rx" kp="{kp:.9g}" kv="{kv:.9g}" ctrlrange="{-rng} {rng}"/>
+    <position name="servo_ry" joint="eye_ry" kp="{kp:.9g}" kv="{kv:.9g}" ctrlrange="{-rng} {rng}"/>
+  </actuator>
+</mujoco>
+"""
+
+
+def _frame_with_z(z: FloatArray) -> FloatArray:
+    """Some rotation whose third column is the unit vector ``z``."""
+    z = z / np.linalg.norm(z)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def build_model(config: EyeSceneConfig) -> mujoco.MjModel:
+    """Compile the scene."""
+    return mujoco.MjModel.from_xml_string(scene_xml(config))
+
+
+class SceneRenderer:
+    """Renders the two tool cameras of a scene with ``mujoco.Renderer`` (RGB uint8 (H, W, 3))."""
+
+    def __init__(self, model: mujoco.MjModel, config: EyeSceneConfig) -> None:
+        self._renderer = mujoco.Renderer(model, config.camera.height, config.camera.width)
+
+    def render(self, data: mujoco.MjData, camera: str) -> NDArray[np.uint8]:
+        """Frame of camera ``"left"`` or ``"right"``."""
+        self._renderer.update_scene(data, camera=camera)
+        return self._renderer.render().copy()
+
+    def render_pair(self, data: mujoco.MjData) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+        """Left and right frames."""
+        return self.render(data, "left"), self.render(data, "right")
+
+    def close(self) -> None:
+        self._renderer.close()
+
+
+def set_tool_pose(model: mujoco.MjModel, data: mujoco.MjData, T_world_tip: FloatArray) -> None:
+    """Move the mocap tool body (needle tip frame) to ``T_world_tip`` (4, 4)."""
+    mocap_id = model.body_mocapid[model.body("tool").id]
+    data.mocap_pos[mocap_id] = T_world_tip[:3, 3]
+    data.mocap_quat[mocap_id] = quaternion_from_matrix(T_world_tip[:3, :3])
+
+
+def eye_angles(model: mujoco.MjModel, data: mujoco.MjData) -> FloatArray:
+    """Measured eye rotation ``(rx, ry, 0)`` rad (hinge angles)."""
+    return np.array(
+        [
+            data.qpos[model.joint("eye_rx").qposadr[0]],
+            data.qpos[model.joint("eye_ry").qposadr[0]],
+            0.0,
+        ]
+    )
