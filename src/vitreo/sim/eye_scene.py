@@ -118,7 +118,8 @@ def scene_xml(config: EyeSceneConfig) -> str:
     rng = math.radians(config.servo.range_deg)
     needle = config.needle
     cams_xml = "\n".join(
-        f'      <camera name="{name}" pos="{_fmt(T[:3, 3])}" quat="{_fmt(_mj_camera_quat(T[:3, :3]))}" '
+        f'      <camera name="{name}" pos="{_fmt(T[:3, 3])}" '
+        f'quat="{_fmt(_mj_camera_quat(T[:3, :3]))}" '
         f'fovy="{fovy:.9g}" resolution="{cam.width} {cam.height}"/>'
         for name, T in zip(("left", "right"), geo.T_tip_cams, strict=True)
     )
@@ -144,16 +145,20 @@ def scene_xml(config: EyeSceneConfig) -> str:
     <body name="eye_base" pos="{_fmt(T0[:3, 3])}" quat="{_fmt(quaternion_from_matrix(T0[:3, :3]))}">
       <body name="eye_x">
         <joint name="eye_rx" type="hinge" axis="1 0 0" range="{-2 * rng} {2 * rng}"/>
-        <inertial pos="0 0 0" mass="{EYE_MASS_KG * 0.01}" diaginertia="{_fmt([inertia * 0.01] * 3)}"/>
+        <inertial pos="0 0 0" mass="{EYE_MASS_KG * 0.01}"
+                  diaginertia="{_fmt([inertia * 0.01] * 3)}"/>
         <body name="eye">
           <joint name="eye_ry" type="hinge" axis="0 1 0" range="{-2 * rng} {2 * rng}"/>
           <inertial pos="0 0 0" mass="{EYE_MASS_KG}" diaginertia="{_fmt([inertia] * 3)}"/>
-          <geom name="sclera" type="mesh" mesh="sclera" material="sclera" contype="0" conaffinity="0" mass="0"/>
+          <geom name="sclera" type="mesh" mesh="sclera" material="sclera"
+                contype="0" conaffinity="0" mass="0"/>
           <geom name="eyeball" type="ellipsoid" size="{_fmt([a, b, c])}" group="3" rgba="1 1 1 0"
                 contype="0" conaffinity="0" mass="0"/>
-          <geom name="iris" type="cylinder" size="{r_iris:.9g} {_DISC_HALF_M}" pos="0 0 {z_l - _DISC_HALF_M:.9g}"
+          <geom name="iris" type="cylinder" size="{r_iris:.9g} {_DISC_HALF_M}"
+                pos="0 0 {z_l - _DISC_HALF_M:.9g}"
                 material="iris" contype="0" conaffinity="0" mass="0"/>
-          <geom name="pupil" type="cylinder" size="{r_pupil:.9g} {_DISC_HALF_M}" pos="0 0 {z_l + _DISC_HALF_M:.9g}"
+          <geom name="pupil" type="cylinder" size="{r_pupil:.9g} {_DISC_HALF_M}"
+                pos="0 0 {z_l + _DISC_HALF_M:.9g}"
                 material="pupil" contype="0" conaffinity="0" mass="0"/>
           <geom name="marker" type="cylinder" size="{eye.marker_radius_mm / 1e3:.9g} {_DISC_HALF_M}"
                 pos="{_fmt(M + n_M * 1.5 * _DISC_HALF_M)}" quat="{_fmt(quat_M)}" material="marker"
@@ -166,8 +171,9 @@ def scene_xml(config: EyeSceneConfig) -> str:
     <body name="tool" mocap="true" pos="0 0 1">
       <geom name="needle" type="capsule" fromto="0 0 {-needle.exposed_length_m:.9g} 0 0 0"
             size="{needle.radius_m:.9g}" material="steel" contype="0" conaffinity="0"/>
-      <geom name="injector" type="cylinder" size="0.004 0.02"
-            pos="0 0 {-needle.exposed_length_m - 0.02:.9g}" material="steel" contype="0" conaffinity="0"/>
+      <geom name="injector" type="cylinder" size="0.003 0.015"
+            pos="0 0 {-needle.exposed_length_m - 0.015:.9g}" material="steel"
+            contype="0" conaffinity="0"/>
 {cams_xml}
     </body>
   </worldbody>
