@@ -13,7 +13,8 @@ kinematics) and their pixels ``uv`` in the microscope image, estimate ``T_cam_ro
    ``T <- exp(delta_xi^) T`` with ``xi = [rho, phi]``, Marquardt damping ``lambda diag(H)``.
 3. **Robust loss** by iteratively re-weighted least squares on the per-point residual norm ``s``:
    Huber (weight ``min(1, k / s)``) or Cauchy (weight ``1 / (1 + s^2 / k^2)``), ``k =
-   loss_scale_px``; the LM accepts a step only if the robust cost decreases.
+   loss_scale_px``; the LM accepts a step only if the robust cost decreases. Then (by default)
+   a final least-squares LM on the inliers (residual <= ``inlier_threshold_px``).
 4. **Point refinement** (eq. 23, ``refine_points=True``): the robot-side points are unknowns too,
    with a Gaussian prior of std ``point_prior_m`` around the kinematic positions (the robot's
    motion error) and image noise of std ``pixel_noise_px``; the joint normal equations are solved
@@ -494,6 +495,7 @@ def register_camera_to_robot(
     tolerance: float = 1e-8,
     inlier_threshold_px: float | None = None,
     max_hypotheses: int = 100,
+    polish_inliers: bool = True,
     rng: np.random.Generator | None = None,
 ) -> Registration:
     """Estimate ``T_cam_robot`` from tool-tip positions and their pixels (paper 000, Sec. II-D).
@@ -512,6 +514,10 @@ def register_camera_to_robot(
         inlier_threshold_px: residual (px) within which a point counts as an inlier (robust
             losses: consensus initialisation and ``inlier_mask``); default ``3 * loss_scale_px``.
         max_hypotheses: most EPnP subsets tried by the robust initialisation.
+        polish_inliers: after a robust solve (pose only), a last least-squares LM on the points
+            within ``inlier_threshold_px``: the robust loss finds the inliers, plain least
+            squares on them recovers the full statistical efficiency (a Cauchy weight of a
+            clean 1-px residual is 0.5).
         rng: randomness of the robust initialisation; default ``numpy.random.default_rng(0)``.
 
     Raises:
@@ -552,13 +558,23 @@ def register_camera_to_robot(
         T, iterations, converged = _lm_pose(
             T0, p, q, camera, loss, loss_scale_px, max_iterations, tolerance
         )
+        if loss != "l2" and polish_inliers:
+            keep = np.linalg.norm(_residuals(T, p, q, camera.K), axis=1) <= threshold
+            if keep.sum() >= MIN_POINTS:
+                T, more, converged = _lm_pose(
+                    T, p[keep], q[keep], camera, "l2", 1.0, max_iterations, tolerance
+                )
+                iterations += more
         _check_in_front(T, p, "after the solve")
         p_ref = None
         p_eval = p
 
     res = np.linalg.norm(_residuals(T, p_eval, q, camera.K), axis=1)
-    weights = robust_weights(res, loss, loss_scale_px)
     inliers = np.ones(len(p), dtype=bool) if loss == "l2" else res <= threshold
+    if loss != "l2" and polish_inliers and not refine_points:
+        weights = inliers.astype(float)  # the final solve was least squares on the inliers
+    else:
+        weights = robust_weights(res, loss, loss_scale_px)
     n_in = int(inliers.sum())
     rms = float(np.sqrt(np.mean(res[inliers] ** 2))) if n_in else math.inf
     if not refine_points:

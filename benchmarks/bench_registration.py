@@ -1,0 +1,81 @@
+"""Benchmark ``registration``: ours vs OpenCV (EPnP + LM; RANSAC with outliers), issue 2.
+
+100 seeds per scene (10 with ``--quick``), 20 points, 0.5 px noise; the median of every figure for
+each method, the ratios ours / OpenCV, and the same with 10 % gross outliers. Goals (issue 2):
+
+* median back-projection error (mean of 200 held-out points per trial) <= 1.05 x OpenCV's, on
+  both scenes (``goal_backprojection_ratio``);
+* with 10 % gross outliers, our robust solve <= 1 um while plain least squares degrades
+  (``goal_robust_backprojection_um``, on the ``paper`` scene; ``far`` is reported too);
+* solve <= 1 ms for 20 points (``goal_solve_ms``, median on the ``paper`` scene; best of 5
+  repeats per trial, the same timing for OpenCV).
+
+Keys: ``<scene>[_outliers]_<method>_<figure>`` (medians), ``<scene>[_outliers]_ratio_<figure>``
+(ours / opencv), ``goal_*`` thresholds and ``meets_goal_*`` booleans, ``meets_goal``.
+Run: ``vitreo bench --only registration --json benchmarks/results/registration.json``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from vitreo.experiments import registration as experiment
+from vitreo.experiments.registration import FIGURE_KEYS, RegistrationConfig
+
+NAME = "registration"
+
+GOAL_BACKPROJECTION_RATIO = 1.05
+GOAL_ROBUST_BACKPROJECTION_UM = 1.0
+GOAL_SOLVE_MS = 1.0
+
+
+def _medians(config: RegistrationConfig, seeds: int, base_seed: int) -> dict[str, dict[str, float]]:
+    runs = [experiment.run(config, np.random.default_rng([base_seed, s])) for s in range(seeds)]
+    return {
+        m: {k: float(np.median([r.methods[m].figures[k] for r in runs])) for k in FIGURE_KEYS}
+        for m in runs[0].methods
+    }
+
+
+def run(quick: bool) -> dict[str, Any]:
+    """Medians, ratios and goals (see the module doc)."""
+    seeds = 10 if quick else 100
+    out: dict[str, Any] = {"seeds_per_scene": seeds, "points": 20, "noise_px": 0.5}
+    bp = "backprojection_error_um_mean"
+    meets: dict[str, bool] = {}
+    for i, scene in enumerate(("paper", "far")):
+        for outliers in (0.0, 0.1):
+            config = RegistrationConfig(
+                scene=scene, points=20, noise_px=0.5, outliers=outliers, timing_repeats=5
+            )
+            med = _medians(config, seeds, base_seed=10 * i + int(outliers > 0))
+            prefix = scene + ("_outliers" if outliers > 0 else "")
+            for method, figures in med.items():
+                for k, v in figures.items():
+                    out[f"{prefix}_{method}_{k}"] = v
+            for k in FIGURE_KEYS:
+                if med["opencv"][k] > 0:
+                    out[f"{prefix}_ratio_{k}"] = med["ours"][k] / med["opencv"][k]
+            if outliers == 0.0:
+                meets[f"backprojection_ratio_{scene}"] = (
+                    out[f"{prefix}_ratio_{bp}"] <= GOAL_BACKPROJECTION_RATIO
+                )
+            else:
+                out[f"{prefix}_plain_over_robust_{bp}"] = med["ours_plain"][bp] / med["ours"][bp]
+                robust_ok = med["ours"][bp] <= GOAL_ROBUST_BACKPROJECTION_UM
+                degrades = med["ours_plain"][bp] > 2.0 * med["ours"][bp]
+                key = f"robust_backprojection_{scene}"
+                if scene == "paper":
+                    meets[key] = robust_ok and degrades
+                else:
+                    out[f"info_{key}_within_goal"] = robust_ok and degrades
+    out["goal_backprojection_ratio"] = GOAL_BACKPROJECTION_RATIO
+    out["goal_robust_backprojection_um"] = GOAL_ROBUST_BACKPROJECTION_UM
+    out["goal_solve_ms"] = GOAL_SOLVE_MS
+    meets["solve_ms"] = out["paper_ours_solve_ms"] <= GOAL_SOLVE_MS
+    for k, v in meets.items():
+        out[f"meets_goal_{k}"] = bool(v)
+    out["meets_goal"] = all(meets.values())
+    return out
