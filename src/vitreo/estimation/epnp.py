@@ -37,12 +37,13 @@ _PA = np.array([a for a, _ in _PAIRS])
 _PB = np.array([b for _, b in _PAIRS])
 #: Columns of L (order B11 B12 B22 B13 B23 B33 B14 B24 B34 B44) used by each approximation.
 _APPROX_COLUMNS = {1: [0, 1, 3, 6], 2: [0, 1, 2], 3: [0, 1, 2, 3, 4]}
-_APPROX_INDEX = [(np.array(c), np.ix_(c, c)) for c in _APPROX_COLUMNS.values()]
+_APPROX_INDEX = [(np.array(c), np.ix_(c, c), np.eye(len(c))) for c in _APPROX_COLUMNS.values()]
+_RIDGE4 = 1e-18 * np.eye(4)
 
 
 def control_points(p_world: FloatArray) -> FloatArray:
     """(4, 3) control points: centroid, then centroid + sqrt(eigenvalue / N) * principal axis."""
-    c0 = p_world.mean(axis=0)
+    c0 = p_world.sum(axis=0) * (1.0 / len(p_world))
     d = p_world - c0
     evals, evecs = np.linalg.eigh(d.T @ d)
     k = np.sqrt(np.maximum(evals, 0.0) / len(p_world))
@@ -92,8 +93,8 @@ def _approx_betas(L: FloatArray, rho: FloatArray) -> FloatArray:
     Ltr = L.T @ rho
     ridge = 1e-14 * float(np.trace(LtL))
     sol = []
-    for cols, rows_cols in _APPROX_INDEX:
-        A = LtL[rows_cols] + ridge * np.eye(len(cols))
+    for cols, rows_cols, eye in _APPROX_INDEX:
+        A = LtL[rows_cols] + ridge * eye
         sol.append(np.linalg.solve(A, Ltr[cols]).tolist())
     out = np.zeros((3, 4))
     # dim 1: [B11, B12, B13, B14]
@@ -140,7 +141,7 @@ def _gauss_newton_betas(
     C = len(b)
     # d(L b10)/d(beta_k) at row p = sum_m G[m, p, k] beta_m
     G = np.tensordot(_DB10, L, axes=([0], [1])).transpose(1, 2, 0).reshape(4, 24)
-    ridge = 1e-18 * np.eye(4)
+    ridge = _RIDGE4
     for _ in range(iterations):
         A = (b @ G).reshape(C, 6, 4)
         e = rho - _b10(b) @ L.T  # (C, 6)
@@ -169,7 +170,8 @@ def solve_epnp(p_world: FloatArray, uv: FloatArray, camera: PinholeCamera) -> Fl
     The candidate (kernel dimension 1, 2 or 3) with the smallest RMS reprojection error on the
     normalised image plane is returned; its sign is chosen so that the points lie in front.
     """
-    xy_n = (np.column_stack([uv, np.ones(len(uv))]) @ camera.K_inv.T)[:, :2]
+    Ki = camera.K_inv
+    xy_n = uv @ Ki[:2, :2].T + Ki[:2, 2]
     ctrl = control_points(p_world)
     alpha = barycentric(p_world, ctrl)
     kernel = _kernel(alpha, xy_n)
@@ -179,8 +181,8 @@ def solve_epnp(p_world: FloatArray, uv: FloatArray, camera: PinholeCamera) -> Fl
     p_cam = np.matmul(alpha, (betas @ kernel).reshape(3, 4, 3))  # (3 candidates, N, 3)
     p_cam *= np.sign(p_cam[:, :, 2].sum(axis=1))[:, None, None]
     # absolute orientation for the three candidates at once
-    cw = p_world.mean(axis=0)
-    cc = p_cam.mean(axis=1)  # (3, 3)
+    cw = ctrl[0]
+    cc = p_cam.sum(axis=1) * (1.0 / len(p_world))  # (3, 3)
     U, _, Vt = np.linalg.svd((p_cam - cc[:, None, :]).transpose(0, 2, 1) @ (p_world - cw))
     flip = np.linalg.det(U @ Vt) < 0
     U[flip, :, 2] *= -1.0

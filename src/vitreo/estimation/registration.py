@@ -175,10 +175,8 @@ def _check_in_front(T: FloatArray, p: FloatArray, when: str) -> None:
 
 def _residuals(T: FloatArray, p: FloatArray, uv: FloatArray, K: FloatArray) -> FloatArray:
     """(N, 2) ``project(T p) - uv`` (px); no checks (points are in front)."""
-    p_cam = p @ T[:3, :3].T + T[:3, 3]
-    x = p_cam[:, 0] / p_cam[:, 2]
-    y = p_cam[:, 1] / p_cam[:, 2]
-    return np.column_stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]]) - uv
+    h = p @ (K @ T[:3, :3]).T + K @ T[:3, 3]  # h [u, v, 1] of eq. (15)
+    return h[:, :2] / h[:, 2:] - uv
 
 
 def pose_jacobian(K: FloatArray, p_cam: FloatArray) -> FloatArray:
