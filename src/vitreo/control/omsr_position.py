@@ -1,0 +1,310 @@
+"""The OmSR position loop: the position half of the double-loop admittance controller of paper
+000, Fig. 2(a).
+
+Input each tick: the Cartesian setpoint ``p_setpoint`` (robot frame, m; the admittance loop hands
+over the master's command plus its compliance offset), the encoder readings ``measured_jp``
+(actuated [dl_d, Phi, R, Theta, gamma]) and, when a new frame has arrived, the microscope's
+:class:`~vitreo.devices.protocols.TipObservation`. Output: the drives' ``servo_jp``.
+
+Per tick (1 kHz):
+
+1. safety checks: finite inputs, encoder readings inside the travel limits (+ margin);
+2. vision (closed loop only): a fresh, finite observation gives the motion error seen by the
+   microscope, ``P_m - p_model`` (:mod:`vitreo.control.omsr_measurement`), with ``p_model`` the
+   model tip at the frame's exposure time (looked up in a ring of past encoder readings, so the
+   latency is accounted for). The estimate ``error_hat`` is a first-order filter of it (gain
+   ``vision_gain`` per frame); stale, lost or NaN observations never move it;
+3. the commanded model point ``p_setpoint - error_hat`` (so that the real tip lands on
+   ``p_setpoint``), followed by a reference ``p_ref`` with bounded speed and acceleration that
+   brakes in time (no overshoot beyond ``max_speed * dt`` per axis move);
+4. inverse kinematics of the model (:class:`~vitreo.kinematics.omsr_model.OmsrModel`), and
+   backlash compensation (closed loop only): the motor setpoint leads the joint target by half
+   the nominal dead band in the direction of the last motion;
+5. any limit violation (IK outside the joint limits, encoder outside travel, |error_hat| above
+   ``max_correction_m``, non-finite input) latches ``Mode.SAFE_HOLD``: the drives hold the encoder
+   position latched at the fault, until :meth:`reset`.
+
+No I/O, no clock: the controller's time is the sum of the ``dt`` it was stepped with.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import Enum
+
+from pydantic import Field
+
+from vitreo.config import StrictModel
+from vitreo.control.omsr_measurement import DepthTipMeasurement
+from vitreo.devices.protocols import TipObservation
+from vitreo.kinematics.omsr import KinematicsError
+from vitreo.kinematics.omsr_model import OmsrModel
+
+
+class Mode(Enum):
+    RUNNING = "running"
+    SAFE_HOLD = "safe_hold"
+
+
+class PositionLoopConfig(StrictModel):
+    """Parameters of the position loop (SI units)."""
+
+    max_speed_m_s: float = Field(0.01, gt=0.0, le=0.05, description="tip speed bound")
+    max_accel_m_s2: float = Field(0.1, gt=0.0, le=10.0, description="tip acceleration bound")
+    use_vision: bool = True
+    vision_gain: float = Field(0.5, gt=0.0, le=1.0, description="error filter gain per frame")
+    max_vision_age_s: float = Field(0.1, gt=0.0, le=1.0, description="older frames are stale")
+    max_correction_m: float = Field(150e-6, gt=0.0, le=1e-3, description="|error_hat| bound")
+    max_frame_error_m: float = Field(
+        300e-6, gt=0.0, le=5e-3, description="a frame's error above this is rejected as outlier"
+    )
+    backlash_compensation: tuple[float, float, float] | None = Field(
+        None, description="nominal dead bands of [dl_d, Phi, R] (m, rad, m) or None"
+    )
+    limit_margin: tuple[float, float, float] = (1e-4, 1e-3, 1e-4)
+    history_s: float = Field(0.25, gt=0.0, le=2.0, description="encoder history for latency")
+
+
+@dataclass
+class PositionStatus:
+    """What the loop did in its last tick (no allocation per tick: one object, updated)."""
+
+    mode: Mode = Mode.RUNNING
+    fault: str = ""
+    vision_fresh: bool = False
+    frames_used: int = 0
+    frames_rejected: int = 0
+    ref_moving: bool = False
+
+
+class OmsrPositionController:
+    """Cartesian setpoints -> corrected by the microscope -> IK -> joint drive setpoints.
+
+    Args:
+        model: the controller's kinematic model (nominal or identified).
+        limits: travel limits of the five actuated joints (m / rad).
+        config: :class:`PositionLoopConfig`.
+        registration: estimated ``T_cam_robot`` for the depth-based measurement (needed when
+            ``config.use_vision``).
+    """
+
+    def __init__(
+        self,
+        model: OmsrModel,
+        limits: Sequence[tuple[float, float]],
+        config: PositionLoopConfig | None = None,
+        registration: DepthTipMeasurement | None = None,
+    ) -> None:
+        self.config = config or PositionLoopConfig()
+        if self.config.use_vision and registration is None:
+            raise ValueError("use_vision needs a registration (DepthTipMeasurement)")
+        if len(limits) != 5:
+            raise ValueError(f"limits must give 5 (low, high) pairs, got {len(limits)}")
+        self.model = model
+        self.measurement = registration
+        self.limits = [(float(a), float(b)) for a, b in limits]
+        self.status = PositionStatus()
+        bl = self.config.backlash_compensation
+        self._half_bl = [0.0, 0.0, 0.0] if bl is None else [0.5 * b for b in bl]
+        self.reset()
+
+    def reset(self, measured_jp: Sequence[float] | None = None) -> None:
+        """Back to RUNNING with the reference at the tip of ``measured_jp`` (or unset until the
+        first step), zero speed, zero error estimate, empty history."""
+        self.t_s = 0.0
+        self._ref: list[float] | None = None
+        self._vel = [0.0, 0.0, 0.0]
+        self.error_hat = [0.0, 0.0, 0.0]
+        self._last_vision_t = -math.inf
+        self._dir = [0.0, 0.0, 0.0]
+        self._last_target = [math.nan, math.nan, math.nan]
+        self._hold: list[float] | None = None
+        self.status = PositionStatus()
+        self._hist: list[tuple[float, float, float, float, float]] = []
+        self._hist_i = 0
+        self._out = [0.0] * 5
+        self._dt = 0.0
+        if measured_jp is not None:
+            self._ref = list(self._model_tip(measured_jp))
+
+    # ------------------------------------------------------------------ helpers
+    def output_estimate(self, measured_jp: Sequence[float]) -> list[float]:
+        """Joint output positions (5,) the controller believes in: the encoder readings minus the
+        backlash lead it applied (equal to the readings without compensation)."""
+        d, hb = self._dir, self._half_bl
+        out = list(measured_jp)
+        for i in range(3):
+            out[i] -= d[i] * hb[i]
+        return out
+
+    def _model_tip(self, jp: Sequence[float]) -> tuple[float, float, float]:
+        return self.model.tip(jp[0], jp[1], jp[2], jp[3])
+
+    def _fault(self, reason: str, measured_jp: Sequence[float]) -> list[float]:
+        st = self.status
+        if st.mode is not Mode.SAFE_HOLD:
+            st.mode = Mode.SAFE_HOLD
+            st.fault = reason
+            ok = all(math.isfinite(x) for x in measured_jp)
+            self._hold = list(measured_jp) if ok else list(self._out)
+        assert self._hold is not None
+        return list(self._hold)
+
+    def _jp_at(self, t: float) -> tuple[float, float, float, float, float] | None:
+        """Encoder reading recorded nearest to time ``t`` (None if older than the history)."""
+        h = self._hist
+        if not h:
+            return None
+        n = len(h)
+        newest = h[(self._hist_i - 1) % n]
+        k = round((newest[0] - t) / self._dt) if self._dt > 0 else 0
+        if k < 0:
+            k = 0
+        if k >= n:
+            return None
+        return h[(self._hist_i - 1 - k) % n]
+
+    def _use_observation(self, obs: TipObservation, jp_now: Sequence[float]) -> None:
+        cfg = self.config
+        st = self.status
+        if not obs.ok or obs.camera is None or self.measurement is None:
+            return
+        u, v = float(obs.uv[0]), float(obs.uv[1])
+        if not (math.isfinite(u) and math.isfinite(v)) or not math.isfinite(obs.stamp_s):
+            return
+        if self.t_s - obs.stamp_s > cfg.max_vision_age_s:
+            return
+        rec = self._jp_at(obs.stamp_s)
+        if rec is None:
+            return
+        p_model = self.model.tip(rec[1], rec[2], rec[3], rec[4])
+        h = self.measurement.depth(p_model)
+        if not h > 0.0:
+            return
+        ex, ey, ez = self.measurement.motion_error(u, v, p_model, obs.camera)
+        lim = cfg.max_frame_error_m
+        if not (abs(ex) <= lim and abs(ey) <= lim and abs(ez) <= lim):
+            st.frames_rejected += 1
+            return
+        g = cfg.vision_gain
+        e = self.error_hat
+        e[0] += g * (ex - e[0])
+        e[1] += g * (ey - e[1])
+        e[2] += g * (ez - e[2])
+        self._last_vision_t = self.t_s
+        st.frames_used += 1
+
+    # ------------------------------------------------------------------ the tick
+    def step(
+        self,
+        dt: float,
+        p_setpoint: Sequence[float],
+        measured_jp: Sequence[float],
+        observation: TipObservation | None = None,
+        theta_gamma: tuple[float, float] = (0.0, 0.0),
+    ) -> list[float]:
+        """One control tick; returns ``servo_jp`` (5,) for the drives (m / rad)."""
+        cfg = self.config
+        st = self.status
+        self._dt = dt
+        self.t_s += dt
+        if st.mode is Mode.SAFE_HOLD:
+            return list(self._hold) if self._hold is not None else list(self._out)
+        if not (dt > 0.0 and math.isfinite(dt)):
+            return self._fault(f"dt = {dt}: must be finite and > 0", measured_jp)
+        sx, sy, sz = p_setpoint[0], p_setpoint[1], p_setpoint[2]
+        if not math.isfinite(sx + sy + sz):
+            return self._fault(f"p_setpoint = {list(p_setpoint)}: not finite", measured_jp)
+        lims = self.limits
+        for i in range(5):
+            q = measured_jp[i]
+            lo, hi = lims[i]
+            m = cfg.limit_margin[i] if i < 3 else 0.0
+            if not (lo - m <= q <= hi + m):
+                return self._fault(f"measured_jp[{i}] = {q}: outside [{lo}, {hi}]", measured_jp)
+        # history of the joints' output positions (encoder minus the backlash lead we applied),
+        # looked up at a frame's exposure time
+        n_hist = max(2, round(cfg.history_s / dt))
+        d, hb = self._dir, self._half_bl
+        rec = (
+            self.t_s,
+            measured_jp[0] - d[0] * hb[0],
+            measured_jp[1] - d[1] * hb[1],
+            measured_jp[2] - d[2] * hb[2],
+            measured_jp[3],
+        )
+        if len(self._hist) < n_hist:
+            self._hist.append(rec)
+            self._hist_i = len(self._hist) % n_hist
+        else:
+            self._hist[self._hist_i] = rec
+            self._hist_i = (self._hist_i + 1) % n_hist
+        if self._ref is None:
+            self._ref = list(self._model_tip(measured_jp))
+        # vision
+        st.vision_fresh = False
+        if cfg.use_vision and observation is not None:
+            before = st.frames_used
+            self._use_observation(observation, measured_jp)
+            st.vision_fresh = st.frames_used > before
+        e = self.error_hat
+        c2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
+        if c2 > cfg.max_correction_m**2:
+            return self._fault(
+                f"|error_hat| = {math.sqrt(c2) * 1e6:.1f} um above max_correction_m", measured_jp
+            )
+        # commanded model point and the bounded-speed, bounded-acceleration reference
+        target = (sx - e[0], sy - e[1], sz - e[2])
+        ref, vel = self._ref, self._vel
+        vmax, amax = cfg.max_speed_m_s, cfg.max_accel_m_s2
+        moving = False
+        for i in range(3):
+            d = target[i] - ref[i]
+            v = vel[i]
+            # speed that still lets the axis stop on the target at amax
+            vstop = math.sqrt(2.0 * amax * abs(d))
+            vdes = math.copysign(min(vmax, vstop), d)
+            dv = amax * dt
+            if vdes > v + dv:
+                v += dv
+            elif vdes < v - dv:
+                v -= dv
+            else:
+                v = vdes
+            step = v * dt
+            if abs(step) >= abs(d):
+                ref[i] = target[i]
+                v = 0.0
+            else:
+                ref[i] += step
+                moving = True
+            vel[i] = v
+        st.ref_moving = moving
+        # inverse kinematics of the model
+        try:
+            rod, phi, r, ok = self.model.inverse(ref[0], ref[1], ref[2], theta_gamma[0])
+        except KinematicsError as err:
+            return self._fault(f"IK: {err}", measured_jp)
+        if not ok:
+            return self._fault(f"IK: p_ref = {ref} outside the joint limits", measured_jp)
+        out = self._out
+        tgt = (rod, phi, r)
+        hb = self._half_bl
+        for i in range(3):
+            last = self._last_target[i]
+            if tgt[i] > last:
+                self._dir[i] = 1.0
+            elif tgt[i] < last:
+                self._dir[i] = -1.0
+            self._last_target[i] = tgt[i]
+            out[i] = tgt[i] + self._dir[i] * hb[i]
+        out[3] = theta_gamma[0]
+        out[4] = theta_gamma[1]
+        return list(out)
+
+    @property
+    def p_ref(self) -> tuple[float, float, float] | None:
+        """The bounded reference (model point) of the last tick (m)."""
+        return None if self._ref is None else (self._ref[0], self._ref[1], self._ref[2])

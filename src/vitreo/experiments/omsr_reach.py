@@ -1,0 +1,501 @@
+"""Paper 000, Sec. III-B: reach 50 random points, open loop against the microscope position loop.
+
+The world: one simulated OmSR with real motion error (:mod:`vitreo.sim.omsr_robot`, errors drawn
+from the seed), the ``paper`` microscope scene (eq. 25 pose) with an ideal or rendered microscope.
+
+1. Start-up registration, exactly as Sec. III-B: the tool visits 20 random non-coplanar points of
+   the workspace (the roll Theta varied too), settles, and the microscope's tip pixels and the
+   robot's own belief of where its tip is (model FK of the encoders) go into
+   :func:`vitreo.estimation.registration.register_camera_to_robot`; the true pose is never used.
+   Our controller also identifies the tool length and shaft offset from the same data
+   (:mod:`vitreo.estimation.omsr_calibration`).
+2. 50 random targets in {x, y in [-3, 3], z in [10, 12]} mm.
+3. Open loop (the paper's baseline): nominal IK to the drives, no vision, no backlash lead.
+4. Closed loop (ours): the position loop of :mod:`vitreo.control.omsr_position` with the
+   identified model, backlash lead and the microscope correction, on the same robot (reset to the
+   same home pose) and the same targets.
+
+Each point's error is measured two ways: by the microscope (the depth-based measurement of
+Sec. II-E with the registration, averaged over a few frames: what the paper could measure) and
+against the simulation's ground truth. Settle time: from the new target until the true tip stays
+within ``settle_band_m`` of where it ends.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field
+
+from vitreo.camera import PinholeCamera
+from vitreo.config import StrictModel
+from vitreo.control.omsr_measurement import DepthTipMeasurement
+from vitreo.control.omsr_position import Mode, OmsrPositionController, PositionLoopConfig
+from vitreo.devices.protocols import Microscope
+from vitreo.estimation.omsr_calibration import KinematicCalibration, identify_kinematic_errors
+from vitreo.estimation.registration import register_camera_to_robot
+from vitreo.kinematics.omsr import OmsrGeometry, OmsrKinematics
+from vitreo.kinematics.omsr_model import OmsrModel
+from vitreo.sim.microscope_scene import load_microscope_scene
+from vitreo.sim.omsr_drives import default_drive_params
+from vitreo.sim.omsr_microscope import IdealMicroscope
+from vitreo.sim.omsr_robot import MotionErrorModel, OmsrRobot, PlantErrors
+
+FloatArray = NDArray[np.float64]
+VisionKind = Literal["ideal", "rendered"]
+AXES = ("x", "y", "z")
+
+
+class ReachConfig(StrictModel):
+    """The Sec. III-B experiment (SI units)."""
+
+    points: int = Field(50, ge=1, le=1000)
+    registration_points: int = Field(20, ge=6, le=200)
+    scene: str = "paper"
+    workspace_m: tuple[tuple[float, float], tuple[float, float], tuple[float, float]] = (
+        (-3e-3, 3e-3),
+        (-3e-3, 3e-3),
+        (10e-3, 12e-3),
+    )
+    dt_s: float = Field(1e-3, gt=0.0, le=0.01)
+    microscope_rate_hz: float = Field(60.0, gt=0.0)
+    microscope_latency_s: float = Field(0.02, ge=0.0, le=0.5)
+    pixel_noise_px: float = Field(0.3, ge=0.0, le=5.0)
+    measure_frames: int = Field(6, ge=1, le=60, description="frames averaged per measurement")
+    max_time_per_point_s: float = Field(3.0, gt=0.0)
+    settle_band_m: float = Field(1e-6, gt=0.0)
+    converged_step_m: float = Field(0.1e-6, gt=0.0, description="error-estimate change per frame")
+    identify_kinematics: bool = True
+    backlash_compensation: bool = True
+    geometry: OmsrGeometry = OmsrGeometry()
+    errors: MotionErrorModel = MotionErrorModel()
+    loop: PositionLoopConfig = PositionLoopConfig()
+    zoom_at_point: int | None = Field(None, description="closed-loop point index of a zoom change")
+    zoom_factor: float = Field(1.3, gt=0.0)
+
+
+@dataclass
+class LoopRun:
+    """Per-point results of one loop (arrays (n, 3) in m; times in s)."""
+
+    desired: FloatArray
+    measured: FloatArray
+    true: FloatArray
+    settle_time_s: FloatArray
+    faults: list[str] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON block of ``vitreo omsr reach`` (micrometres)."""
+        em = np.abs(self.measured - self.desired) * 1e6
+        et = np.abs(self.true - self.desired) * 1e6
+
+        def per_axis(a: FloatArray, f: Callable[[FloatArray], float]) -> dict[str, float]:
+            return {ax: float(f(a[:, i])) for i, ax in enumerate(AXES)}
+
+        return {
+            "mean_abs_error_um": per_axis(em, np.mean),
+            "max_abs_error_um": per_axis(em, np.max),
+            "ground_truth_mean_abs_error_um": per_axis(et, np.mean),
+            "ground_truth_max_abs_error_um": per_axis(et, np.max),
+            "settle_time_s": {
+                "mean": float(np.mean(self.settle_time_s)),
+                "max": float(np.max(self.settle_time_s)),
+            },
+            "faults": len(self.faults),
+        }
+
+
+@dataclass
+class PointOutcome:
+    """One settled point: settle time (s), the average tip pixel and its intrinsics (None when the
+    microscope saw nothing), the averaged output-side joints, the true tip (m), a fault flag."""
+
+    settle_time_s: float
+    uv: FloatArray | None
+    camera: PinholeCamera | None
+    joints: list[float]
+    p_true: FloatArray
+    faulted: bool
+
+
+@dataclass
+class ReachResult:
+    open_loop: LoopRun
+    closed_loop: LoopRun
+    registration_rms_px: float
+    registration_rotation_error_rad: float
+    registration_translation_error_m: float
+    calibration: KinematicCalibration | None
+    true_errors: PlantErrors
+    along_ray_fraction: dict[str, float]
+    simulated_s: float
+
+    def to_json(self) -> dict[str, Any]:
+        cal = self.calibration
+        return {
+            "open_loop": self.open_loop.summary(),
+            "closed_loop": self.closed_loop.summary(),
+            "registration": {
+                "rms_px": self.registration_rms_px,
+                "rotation_error_mrad": self.registration_rotation_error_rad * 1e3,
+                "translation_error_um": self.registration_translation_error_m * 1e6,
+            },
+            "identified": None
+            if cal is None
+            else {
+                "tool_length_um": float(cal.parameters[0] * 1e6),
+                "shaft_offset_um": [float(x * 1e6) for x in cal.parameters[1:]],
+                "true_tool_length_um": self.true_errors.tool_length_m * 1e6,
+                "true_shaft_offset_um": [x * 1e6 for x in self.true_errors.shaft_offset_m],
+                "rms_px": cal.rms_px,
+                "rms_px_nominal": cal.rms_px_nominal,
+            },
+            "along_ray_fraction": self.along_ray_fraction,
+            "simulated_s": self.simulated_s,
+        }
+
+
+class _World:
+    """Robot + microscope + the loop that steps them with a controller."""
+
+    def __init__(self, cfg: ReachConfig, rng: np.random.Generator, vision: VisionKind) -> None:
+        self.cfg = cfg
+        scene = load_microscope_scene(cfg.scene)
+        self.camera: PinholeCamera = scene.camera()
+        self.T_true = scene.T_cam_robot()
+        self.nominal = OmsrKinematics(cfg.geometry)
+        drives = default_drive_params()
+        self.drive_params = drives
+        self.errors = PlantErrors.draw(cfg.geometry, cfg.errors, drives, rng)
+        centre = np.array([np.mean(b) for b in cfg.workspace_m])
+        q = self.nominal.inverse_actuated(centre)
+        self.home = [float(q[0]), float(q[1]), float(q[2]), 0.0, 0.0]
+        self.robot = OmsrRobot(self.errors, self.home, drives, cfg.dt_s)
+        self.mic_rng = np.random.default_rng(rng.integers(2**63))
+        self.vision = vision
+        self.microscope = self._make_microscope()
+        self.simulated_s = 0.0
+
+    def _make_microscope(self) -> Microscope:
+        cfg = self.cfg
+        kwargs = dict(
+            rate_hz=cfg.microscope_rate_hz,
+            latency_s=cfg.microscope_latency_s,
+            pixel_noise_px=cfg.pixel_noise_px,
+            rng=self.mic_rng,
+        )
+        if self.vision == "rendered":
+            from vitreo.sim.microscope import RenderedMicroscope
+
+            return RenderedMicroscope(self.camera, self.T_true, self.robot.tool_state, **kwargs)
+        return IdealMicroscope(self.camera, self.T_true, self.robot.tool_state, **kwargs)
+
+    def restart(self) -> None:
+        """Same robot, back at home, time 0; a fresh microscope clock."""
+        self.simulated_s += self.robot.t_s
+        self.robot.reset(self.home)
+        self.microscope = self._make_microscope()
+
+    def limits(self) -> list[tuple[float, float]]:
+        return self.robot.joint_limits()
+
+    def run_point(
+        self, ctrl: OmsrPositionController, target: FloatArray, theta: float
+    ) -> PointOutcome:
+        """Drive to ``target`` until settled (or the time cap), then average ``measure_frames``
+        microscope frames."""
+        cfg = self.cfg
+        robot, mic = self.robot, self.microscope
+        dt = cfg.dt_s
+        p_sp = (float(target[0]), float(target[1]), float(target[2]))
+        tg = (theta, 0.0)
+        t0 = robot.t_s
+        max_ticks = round(cfg.max_time_per_point_s / dt)
+        samples: list[tuple[float, float, float, float]] = []
+        kin = robot.kinematics
+        last_e = list(ctrl.error_hat)
+        calm_frames = 0
+        need_calm = 4 if ctrl.config.use_vision else 0
+        measuring = False
+        uv_sum = np.zeros(2)
+        jp_sum = np.zeros(5)
+        frames = 0
+        cam_used: PinholeCamera | None = None
+        for k in range(max_ticks + 30 * cfg.measure_frames):
+            jp = robot.measured_jp
+            obs = mic.poll(robot.t_s)
+            cmd = ctrl.step(dt, p_sp, jp, obs, tg)
+            robot.servo_jp(cmd)
+            robot.step()
+            if k % 5 == 0:
+                psi, phi, r, _ = robot.true_joints()
+                samples.append((robot.t_s, *kin.forward3(psi, phi, r)))
+            if ctrl.status.mode is Mode.SAFE_HOLD:
+                break
+            if obs is not None and not measuring:
+                e = ctrl.error_hat
+                step = max(abs(e[i] - last_e[i]) for i in range(3))
+                last_e = list(e)
+                calm_frames = calm_frames + 1 if step < cfg.converged_step_m else 0
+            if not measuring:
+                done = (
+                    not ctrl.status.ref_moving and robot.at_rest() and calm_frames >= need_calm
+                ) or k >= max_ticks
+                if done:
+                    measuring = True
+                continue
+            if obs is not None and obs.ok:
+                uv_sum += obs.uv
+                jp_sum += ctrl.output_estimate(jp)
+                cam_used = obs.camera
+                frames += 1
+                if frames >= cfg.measure_frames:
+                    break
+        faulted = ctrl.status.mode is Mode.SAFE_HOLD
+        p_true = robot.true_tip()
+        arr = np.array(samples)
+        final = arr[-1, 1:]
+        far = np.nonzero(np.linalg.norm(arr[:, 1:] - final, axis=1) > cfg.settle_band_m)[0]
+        settle = float(arr[far[-1] + 1, 0] - t0) if len(far) and far[-1] + 1 < len(arr) else 0.0
+        if len(far) and far[-1] + 1 >= len(arr):
+            settle = float(arr[-1, 0] - t0)
+        if frames == 0 or cam_used is None:
+            return PointOutcome(
+                settle, None, None, ctrl.output_estimate(robot.measured_jp), p_true, faulted
+            )
+        return PointOutcome(
+            settle, uv_sum / frames, cam_used, list(jp_sum / frames), p_true, faulted
+        )
+
+    @staticmethod
+    def measured_tip(
+        outcome: PointOutcome, model: OmsrModel, measure: DepthTipMeasurement
+    ) -> FloatArray | None:
+        """The depth-based microscope measurement (Sec. II-E) of a settled point."""
+        if outcome.uv is None or outcome.camera is None:
+            return None
+        jp = outcome.joints
+        h = measure.depth(model.tip(jp[0], jp[1], jp[2], jp[3]))
+        u, v = float(outcome.uv[0]), float(outcome.uv[1])
+        return np.array(measure.tip_from_pixel(u, v, h, outcome.camera))
+
+
+def _sample_box(
+    bounds: tuple[tuple[float, float], ...], n: int, rng: np.random.Generator
+) -> FloatArray:
+    lo = np.array([b[0] for b in bounds])
+    hi = np.array([b[1] for b in bounds])
+    return lo + (hi - lo) * rng.random((n, 3))
+
+
+def _registration_poses(
+    cfg: ReachConfig, rng: np.random.Generator
+) -> tuple[FloatArray, FloatArray]:
+    """``registration_points`` non-coplanar workspace points and their rolls Theta (rad)."""
+    while True:
+        p = _sample_box(cfg.workspace_m, cfg.registration_points, rng)
+        s = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
+        if s[-1] > 0.1 * s[0]:  # well spread in all three directions
+            break
+    theta = rng.uniform(-math.pi / 2, math.pi / 2, cfg.registration_points)
+    return p, theta
+
+
+def _loop_controller(
+    world: _World, model: OmsrModel, T_cam_robot: FloatArray, vision: bool, cfg: ReachConfig
+) -> OmsrPositionController:
+    bl = None
+    if vision and cfg.backlash_compensation:
+        bl = tuple(p.backlash for p in world.drive_params[:3])
+    loop = cfg.loop.model_copy(update={"use_vision": vision, "backlash_compensation": bl})
+    ctrl = OmsrPositionController(model, world.limits(), loop, DepthTipMeasurement(T_cam_robot))
+    ctrl.reset(world.robot.measured_jp)
+    return ctrl
+
+
+def along_ray_fraction(
+    errors: FloatArray, points: FloatArray, T_cam_robot: FloatArray
+) -> dict[str, float]:
+    """How much of the robot's error (ground truth, (n, 3) m at ``points``) lies along the
+    microscope's viewing rays: RMS along the ray / RMS total, and the mean angle of the rays to
+    the robot axes."""
+    meas = DepthTipMeasurement(T_cam_robot)
+    rays = np.array([meas.viewing_ray(p) for p in points])
+    along = np.einsum("ij,ij->i", errors, rays)
+    tot = float(np.sqrt(np.mean(np.sum(errors**2, axis=1))))
+    return {
+        "rms_along_ray_over_rms_total": float(np.sqrt(np.mean(along**2))) / tot if tot else 0.0,
+        "mean_ray_robot_frame": [float(x) for x in rays.mean(axis=0)],
+    }
+
+
+def run_reach(
+    cfg: ReachConfig,
+    rng: np.random.Generator,
+    vision: VisionKind = "ideal",
+    progress: Callable[[str, int, int], None] | None = None,
+) -> ReachResult:
+    """Run the experiment (see module doc). ``progress(stage, done, total)`` is called per point."""
+    world = _World(cfg, rng, vision)
+    nominal_model = OmsrModel(world.nominal)
+    # 1. start-up registration through the Microscope protocol, never from ground truth
+    reg_p, reg_theta = _registration_poses(cfg, rng)
+    # moving to the registration poses uses the closed loop's backlash lead (no vision yet)
+    bl = tuple(p.backlash for p in world.drive_params[:3]) if cfg.backlash_compensation else None
+    ctrl = OmsrPositionController(
+        nominal_model,
+        world.limits(),
+        cfg.loop.model_copy(update={"use_vision": False, "backlash_compensation": bl}),
+    )
+    ctrl.reset(world.robot.measured_jp)
+    uv_list, q_list, p_list = [], [], []
+    for i, (p, th) in enumerate(zip(reg_p, reg_theta, strict=True)):
+        outcome = world.run_point(ctrl, p, float(th))
+        if outcome.uv is None:
+            raise RuntimeError(f"registration pose {i}: the microscope saw no tip")
+        jp = outcome.joints
+        uv_list.append(outcome.uv)
+        q_list.append(jp)
+        p_list.append(nominal_model.tip(jp[0], jp[1], jp[2], jp[3]))
+        if progress:
+            progress("registration", i + 1, len(reg_p))
+    uv_reg = np.array(uv_list)
+    q_reg = np.array(q_list)
+    p_reg = np.array(p_list)
+    reg = register_camera_to_robot(p_reg, uv_reg, world.camera, pixel_noise_px=cfg.pixel_noise_px)
+    T_reg = reg.T_cam_robot
+    cal: KinematicCalibration | None = None
+    model_cl, T_cl = nominal_model, T_reg
+    if cfg.identify_kinematics:
+        cal = identify_kinematic_errors(
+            q_reg,
+            uv_reg,
+            world.camera,
+            T_reg,
+            world.nominal,
+            prior_std_m=(
+                max(cfg.errors.tool_length_sigma_m, 1e-7),
+                max(cfg.errors.shaft_offset_sigma_m, 1e-7),
+                max(cfg.errors.shaft_offset_sigma_m, 1e-7),
+            ),
+            pixel_noise_px=max(cfg.pixel_noise_px / math.sqrt(cfg.measure_frames), 0.05),
+        )
+        model_cl, T_cl = cal.model, cal.T_cam_robot
+    targets = _sample_box(cfg.workspace_m, cfg.points, rng)
+
+    def run_loop(vision_on: bool, model: OmsrModel, T: FloatArray, stage: str) -> LoopRun:
+        world.restart()
+        ctrl = _loop_controller(world, model, T, vision_on, cfg)
+        meas = DepthTipMeasurement(T)
+        n = len(targets)
+        out_m, out_t, settle, faults = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), []
+        for i, p in enumerate(targets):
+            if vision_on and cfg.zoom_at_point is not None and i == cfg.zoom_at_point:
+                world.microscope.set_camera(world.camera.with_zoom(cfg.zoom_factor))  # type: ignore[attr-defined]
+            outcome = world.run_point(ctrl, p, 0.0)
+            if outcome.faulted:
+                faults.append(f"point {i}: {ctrl.status.fault}")
+                ctrl.reset(world.robot.measured_jp)
+            pm = world.measured_tip(outcome, model, meas)
+            out_m[i] = pm if pm is not None else np.nan
+            out_t[i] = outcome.p_true
+            settle[i] = outcome.settle_time_s
+            if progress:
+                progress(stage, i + 1, n)
+        return LoopRun(targets.copy(), out_m, out_t, settle, faults)
+
+    open_run = run_loop(False, nominal_model, T_reg, "open loop")
+    closed_run = run_loop(True, model_cl, T_cl, "closed loop")
+    world.simulated_s += world.robot.t_s
+    R_err = T_reg[:3, :3] @ world.T_true[:3, :3].T
+    rot_err = float(np.arccos(np.clip((np.trace(R_err) - 1) / 2, -1.0, 1.0)))
+    tr_err = float(np.linalg.norm(T_reg[:3, 3] - world.T_true[:3, 3]))
+    frac = {
+        "open_loop": along_ray_fraction(open_run.true - targets, targets, world.T_true),
+        "closed_loop": along_ray_fraction(closed_run.true - targets, targets, world.T_true),
+    }
+    return ReachResult(
+        open_run,
+        closed_run,
+        reg.rms_px,
+        rot_err,
+        tr_err,
+        cal,
+        world.errors,
+        frac,  # type: ignore[arg-type]
+        world.simulated_s,
+    )
+
+
+def plot_reach(result: ReachResult, out_dir: Path) -> list[Path]:
+    """Fig. 5-like figures: desired vs measured in 3D for both loops; per-axis errors sorted by the
+    desired coordinate with error bars (microscope-measured and ground truth)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+    fig = plt.figure(figsize=(11, 5))
+    for j, (name, run) in enumerate(
+        (("open loop", result.open_loop), ("closed loop", result.closed_loop))
+    ):
+        ax = fig.add_subplot(1, 2, j + 1, projection="3d")
+        d, m = run.desired * 1e3, run.measured * 1e3
+        ax.scatter(d[:, 0], d[:, 1], d[:, 2], c="green", s=12, label="desired")
+        ax.scatter(m[:, 0], m[:, 1], m[:, 2], c="red", marker="*", s=20, label="measured")
+        ax.set_title(f"{name}")
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_zlabel("z (mm)")
+        ax.legend(loc="upper left", fontsize=7)
+    fig.tight_layout()
+    p = out_dir / "omsr_reach_3d.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+
+    fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True)
+    for i, axis in enumerate(AXES):
+        order = np.argsort(-result.open_loop.desired[:, i])
+        idx = np.arange(len(order))
+        for row, kind in enumerate(("measured", "true")):
+            ax = axes[row, i]
+            for run, label, color, off in (
+                (result.open_loop, "without AC (open loop)", "tab:red", -0.15),
+                (result.closed_loop, "with AC (closed loop)", "tab:blue", 0.15),
+            ):
+                err = (getattr(run, kind) - run.desired)[order, i] * 1e6
+                ax.errorbar(
+                    idx + off,
+                    np.zeros_like(err),
+                    yerr=[np.clip(-err, 0, None), np.clip(err, 0, None)],
+                    fmt="none",
+                    ecolor=color,
+                    alpha=0.7,
+                    label=label,
+                )
+                ax.plot(idx + off, err, color=color, lw=0.6)
+            ax2 = ax.twinx()
+            ax2.plot(idx, result.open_loop.desired[order, i] * 1e3, color="gray", lw=1.0)
+            ax2.set_ylabel(f"desired {axis} (mm)", color="gray", fontsize=8)
+            ax.set_ylabel(
+                f"{axis} error (um), {'microscope' if kind == 'measured' else 'ground truth'}"
+            )
+            if row == 1:
+                ax.set_xlabel("points, sorted by desired coordinate (large to small)")
+            if i == 0 and row == 0:
+                ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    p = out_dir / "omsr_reach_errors.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+    return paths

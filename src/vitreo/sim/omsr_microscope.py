@@ -1,0 +1,114 @@
+"""The ideal simulated microscope of the OmSR scene: the true tool-tip pixel, at a frame rate, with
+latency and pixel noise (no rendering, no tracker).
+
+It implements :class:`vitreo.devices.protocols.Microscope`. Frame ``k`` is exposed at ``k /
+rate_hz``; it becomes available ``latency_s`` later; :meth:`IdealMicroscope.poll` returns the
+newest frame available by then (older ones that were never polled are dropped, as a
+latest-value driver does). Each frame projects the tip with the intrinsics current at exposure
+(:meth:`IdealMicroscope.set_camera` changes them: zoom, focus), and the observation carries those
+intrinsics. A tip outside the image or behind the camera gives a lost observation, never a wrong
+pixel. The rendered alternative with the same arguments is
+:class:`vitreo.sim.microscope.RenderedMicroscope`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vitreo.camera import PinholeCamera
+from vitreo.devices.protocols import TipObservation, ToolState
+
+FloatArray = NDArray[np.float64]
+
+
+class IdealMicroscope:
+    """Ideal tip-pixel microscope.
+
+    Args:
+        camera: intrinsics at start.
+        T_cam_robot: (4, 4) true pose of the camera (maps robot points into the camera frame).
+        tool_state: the true tool pose at a time (s); usually ``OmsrRobot.tool_state``.
+        rate_hz: frame rate (default 60 Hz).
+        latency_s: exposure-to-availability delay (s).
+        pixel_noise_px: standard deviation of Gaussian noise on each pixel coordinate (px).
+        rng: the noise generator.
+    """
+
+    def __init__(
+        self,
+        camera: PinholeCamera,
+        T_cam_robot: FloatArray,
+        tool_state: Callable[[float], ToolState],
+        *,
+        rate_hz: float = 60.0,
+        latency_s: float = 0.02,
+        pixel_noise_px: float = 0.3,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        if not rate_hz > 0 or not latency_s >= 0 or not pixel_noise_px >= 0:
+            raise ValueError(
+                f"microscope needs rate_hz > 0, latency_s >= 0, pixel_noise_px >= 0; got "
+                f"{rate_hz}, {latency_s}, {pixel_noise_px}"
+            )
+        T = np.asarray(T_cam_robot, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"T_cam_robot must be a finite (4, 4) matrix, got shape {T.shape}")
+        self._camera = camera
+        self.T_cam_robot = T
+        self.tool_state = tool_state
+        self.rate_hz = float(rate_hz)
+        self.latency_s = float(latency_s)
+        self.pixel_noise_px = float(pixel_noise_px)
+        self._rng = rng if rng is not None else np.random.default_rng(0)
+        self._next_frame = 0
+        self._pending: list[tuple[int, PinholeCamera]] = []
+
+    @property
+    def camera(self) -> PinholeCamera:
+        """Current intrinsics."""
+        return self._camera
+
+    def set_camera(self, camera: PinholeCamera) -> None:
+        """New intrinsics (zoom/focus change), valid from the next exposure."""
+        self._camera = camera
+
+    def reset(self) -> None:
+        self._next_frame = 0
+
+    def _frame(self, k: int, camera: PinholeCamera) -> TipObservation:
+        t = k / self.rate_hz
+        p = self.tool_state(t).p_tip
+        T = self.T_cam_robot
+        p_cam = T[:3, :3] @ p + T[:3, 3]
+        if not p_cam[2] > 1e-9:
+            return TipObservation.lost(t, camera)
+        uv = camera.project(p_cam)
+        if self.pixel_noise_px > 0:
+            uv = uv + self._rng.normal(0.0, self.pixel_noise_px, 2)
+        if not bool(camera.in_image(uv)):
+            return TipObservation.lost(t, camera)
+        return TipObservation(uv, 1.0, True, t, camera)
+
+    def poll(self, t_s: float) -> TipObservation | None:
+        """Newest observation available by ``t_s`` (exposure + latency), None if nothing new.
+
+        Must be called at least once per frame period for the intrinsics of each exposure to be
+        the ones current at that exposure (a zoom applies from the first frame exposed after it).
+        """
+        if not math.isfinite(t_s):
+            raise ValueError(f"poll time must be finite, got {t_s}")
+        exposed = math.floor(t_s * self.rate_hz + 1e-9)
+        while self._next_frame <= exposed:
+            self._pending.append((self._next_frame, self._camera))
+            self._next_frame += 1
+        ready = math.floor((t_s - self.latency_s) * self.rate_hz + 1e-9)
+        newest: tuple[int, PinholeCamera] | None = None
+        while self._pending and self._pending[0][0] <= ready:
+            newest = self._pending.pop(0)
+        if newest is None:
+            return None
+        return self._frame(*newest)
