@@ -287,3 +287,24 @@ def test_points_that_no_pose_puts_in_front_are_an_error() -> None:
     uv = (p[:, :2] / p[:, 2:]) * 1000.0 + 500.0
     with pytest.raises(ValueError, match="behind the camera"):
         register_camera_to_robot(p, uv, cam)
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_noisy_solve_reaches_the_same_minimum_as_opencv_epnp_lm(name: str) -> None:
+    # far: nearly orthographic, t_z weakly observable; a sound start must still reach the
+    # least-squares minimum that OpenCV's EPnP + LM reaches on the same data
+    for seed in (20, 21, 22):
+        _, cam, T, p, uv, _ = _data(name, 20, 0.5, seed)
+        ours = register_camera_to_robot(p, uv, cam)
+        _, rvec, tvec = cv2.solvePnP(p, uv, cam.K, None, flags=cv2.SOLVEPNP_EPNP)
+        rvec, tvec = cv2.solvePnPRefineLM(p, uv, cam.K, None, rvec, tvec)
+        T_cv = np.eye(4)
+        T_cv[:3, :3], T_cv[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
+        err_ours = _pose_error(ours.T_cam_robot, T)
+        diff = _pose_error(ours.T_cam_robot, T_cv)
+        # the two estimates differ by far less than either differs from the truth
+        assert diff[0] < 0.05 * err_ours[0] + 1e-9
+        assert diff[1] < 0.05 * err_ours[1] + 1e-9
+        # and our cost is not higher than OpenCV's (ours is the minimum, to 1e-6 relative)
+        cost_cv = float((reg._residuals(T_cv, p, uv, cam.K) ** 2).sum())
+        assert float((ours.residuals_px**2).sum()) <= cost_cv * (1 + 1e-6)

@@ -144,7 +144,9 @@ def _check_inputs(p_robot: ArrayLike, uv: ArrayLike) -> tuple[FloatArray, FloatA
         if bad.any():
             i, j = np.argwhere(bad)[0]
             raise ValueError(f"{name} contains non-finite values (first at point {i}, column {j})")
-    s = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
+    d = p - p.mean(axis=0)
+    # principal extents (singular values of the centred points), largest first
+    s = np.sqrt(np.maximum(np.linalg.eigvalsh(d.T @ d), 0.0))[::-1]
     if s[0] <= 0.0 or s[1] < DEGENERATE_EXTENT_RATIO * s[0]:
         raise ValueError(
             f"p_robot: the {len(p)} points are collinear (principal extents {s.tolist()} m); "
@@ -436,13 +438,22 @@ def _describe(v: FloatArray) -> str:
 
 
 def observability(
-    T: FloatArray, p: FloatArray, camera: PinholeCamera, weights: FloatArray | None = None
+    T: FloatArray,
+    p: FloatArray,
+    camera: PinholeCamera,
+    weights: FloatArray | None = None,
+    J: FloatArray | None = None,
 ) -> Observability:
-    """Observability of the pose from points ``p`` (N, 3) seen through ``T`` (see the class doc)."""
+    """Observability of the pose from points ``p`` (N, 3) seen through ``T`` (see the class doc).
+
+    ``weights`` (N,) weight the points (IRLS weights, inlier mask); ``J`` (N, 2, 6) is the pose
+    Jacobian at ``T`` if already computed.
+    """
     p_cam = p @ T[:3, :3].T + T[:3, 3]
     c = p_cam.mean(axis=0)
     L = float(np.sqrt(((p_cam - c) ** 2).sum(axis=1).mean()))
-    J = camera.jacobian_pose(p_cam)  # (N, 2, 6) in the left twist at the camera origin
+    if J is None:
+        J = camera.jacobian_pose(p_cam)  # (N, 2, 6) in the left twist at the camera origin
     # a twist about the centroid moves p by rho_c + phi x (p - c): the origin twist has
     # rho_o = rho_c - phi x c = L rho_s + hat(c) phi, phi unchanged.
     A = np.zeros((6, 6))
@@ -575,8 +586,8 @@ def register_camera_to_robot(
         weights = robust_weights(res, loss, loss_scale_px)
     n_in = int(inliers.sum())
     rms = float(np.sqrt(np.mean(res[inliers] ** 2))) if n_in else math.inf
+    J = camera.jacobian_pose(p_eval @ T[:3, :3].T + T[:3, 3])
     if not refine_points:
-        J = camera.jacobian_pose(p @ T[:3, :3].T + T[:3, 3])
         H = np.einsum("nai,naj->ij", J * weights[:, None, None], J)
         dof = max(2.0 * float(weights.sum()) - 6.0, 1.0)
         s2 = float((weights * res * res).sum()) / dof
@@ -590,7 +601,7 @@ def register_camera_to_robot(
         iterations=iterations,
         converged=converged,
         covariance=covariance,
-        observability=observability(T, p_eval, camera, weights),
+        observability=observability(T, p_eval, camera, weights, J),
         refined_p_robot=p_ref,
         inlier_mask=inliers,
         loss=loss,
