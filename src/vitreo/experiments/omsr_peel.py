@@ -1,0 +1,349 @@
+"""Sec. III-C of paper 000: teleoperated ILM peeling and needle insertion under compliance control.
+
+One trial is a seeded world run at 1 kHz::
+
+    operator hand -> SimHapticDevice (3 kHz) -> TeleopMapping (scale, clutch, tremor filter)
+      -> AdmittanceController (force loop) -> position loop -> OmsrRobot (issue 3, drives at 1 kHz)
+      -> tip -> EyePhantom (ground-truth force) -> Mini40Sensor -> ForcePipeline -> controller
+      -> force feedback / 1.5 N alert -> haptic device
+
+:func:`run_trials` runs N trials with the compliance loop on and the same N (same seeds: same
+operator, tissue, robot errors and sensor noise) with it off, and summarises them
+(:func:`summarise`): force statistics of the peel's contact samples (measured, filtered force;
+paper: mean 25.9, mode 11.58, median 14.2, std 24.6 mN), time above F_d, threshold violations
+(ground-truth force above 60 mN; counted as episodes), the maximum dynamic adjustment |dP| (paper:
+35.2 um) and the master-to-robot tracking error (true tip vs. the mapped, filtered master command,
+while the master is connected).
+
+Position loop: the setpoint goes through the nominal inverse kinematics to the drives' joint
+setpoints (the open-loop position control of issue 3's robot); see docs/compliance.md.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field
+
+from vitreo.config import StrictModel, load_packaged_model, load_toml_model
+from vitreo.control.admittance import AdmittanceConfig, AdmittanceController, Mode
+from vitreo.control.teleop import TeleopConfig, TeleopMapping
+from vitreo.kinematics.omsr import OmsrGeometry, OmsrKinematics
+from vitreo.sensing.force import (
+    ButterworthLowPass,
+    FBGSpec,
+    FBGToolSensor,
+    ForcePipeline,
+    Mini40Sensor,
+    Mini40Spec,
+)
+from vitreo.sim.haptic import HapticDeviceConfig, ScriptedOperator, SimHapticDevice
+from vitreo.sim.omsr_drives import default_drive_params
+from vitreo.sim.omsr_robot import MotionErrorModel, OmsrRobot, PlantErrors
+from vitreo.sim.operator import OperatorConfig, peel_and_insertion_path
+from vitreo.sim.tissue import EyePhantom, TissueConfig
+
+FloatArray = NDArray[np.float64]
+
+_MODE_CODE = {
+    Mode.INIT: 0,
+    Mode.FREE: 1,
+    Mode.CONTACT: 2,
+    Mode.OVER_THRESHOLD: 3,
+    Mode.FAULT: 4,
+}
+
+
+class PeelConfig(StrictModel):
+    """Everything one peel/insertion trial needs (``configs/omsr/peel.toml``)."""
+
+    control_rate_hz: float = Field(1000.0, gt=0.0)
+    lowpass_hz: float = Field(73.0, gt=0.0)
+    lowpass_order: int = Field(2, ge=1, le=8)
+    tare_samples: int = Field(100, ge=1)
+    sensor: Literal["mini40", "fbg"] = "mini40"
+    mode_bin_mN: float = Field(1.0, gt=0.0, description="histogram bin for the force mode")
+    admittance: AdmittanceConfig = AdmittanceConfig()
+    teleop: TeleopConfig = TeleopConfig()
+    tissue: TissueConfig = TissueConfig()
+    operator: OperatorConfig = OperatorConfig()
+    haptic: HapticDeviceConfig = HapticDeviceConfig()
+    motion_error: MotionErrorModel = MotionErrorModel()
+
+
+def load_peel_config(path: Path | None = None) -> PeelConfig:
+    """The packaged default (``configs/omsr/peel.toml``) or a user TOML file."""
+    if path is None:
+        return load_packaged_model(PeelConfig, "omsr", "peel.toml")
+    return load_toml_model(PeelConfig, path)
+
+
+@dataclass
+class TrialRecord:
+    """Per-tick record of one trial (n ticks).
+
+    Attributes:
+        t_s: (n,). p_ref_m, p_tip_m, p_setpoint_m: (n, 3) master command (mapped, filtered), true
+        tip, setpoint. force_true_N, force_meas_N: (n,) ground-truth and filtered magnitudes.
+        offset_m: (n,) |dP|. mode: (n,) int codes (``_MODE_CODE``). connected: (n,) bool.
+        peel: (n,) bool, True in the peel phase (forceps). push: (n,) bool, unsafe push under way.
+    """
+
+    t_s: FloatArray
+    p_ref_m: FloatArray
+    p_tip_m: FloatArray
+    p_setpoint_m: FloatArray
+    force_true_N: FloatArray
+    force_meas_N: FloatArray
+    offset_m: FloatArray
+    mode: NDArray[np.int8]
+    connected: NDArray[np.bool_]
+    peel: NDArray[np.bool_]
+    push: NDArray[np.bool_]
+    membrane_state: str = ""
+    punctured: bool = False
+    faults: list[str] = field(default_factory=list)
+
+
+def trial_rng(seed: int, trial: int) -> np.random.Generator:
+    """The generator of trial ``trial``: the same for the compliance-on and -off runs."""
+    return np.random.default_rng([seed, trial])
+
+
+def run_trial(
+    config: PeelConfig, rng: np.random.Generator, compliance: bool = True
+) -> TrialRecord:
+    """Simulate one peel + insertion trial; ``compliance=False`` is the position loop alone."""
+    dt = 1.0 / config.control_rate_hz
+    rng_tissue, rng_path, rng_robot, rng_sensor = rng.spawn(4)
+    phantom = EyePhantom(config.tissue, rng_tissue)
+    path, p_start, _ = peel_and_insertion_path(
+        rng_path, phantom, config.teleop.motion_scale, config.operator
+    )
+    device = SimHapticDevice(ScriptedOperator(path), config.haptic)
+    teleop = TeleopMapping(config.teleop)
+    kin = OmsrKinematics(OmsrGeometry())
+    drives = default_drive_params()
+    errors = PlantErrors.draw(OmsrGeometry(), config.motion_error, drives, rng_robot)
+    q0 = [*kin.inverse_actuated(p_start).tolist(), 0.0, 0.0]
+    robot = OmsrRobot(errors, q0, drives, dt)
+    if config.sensor == "mini40":
+        T_robot_sensor = np.diag([1.0, -1.0, -1.0, 1.0])  # sensor z up = robot -z (depth is +z)
+        sensor: Mini40Sensor | FBGToolSensor = Mini40Sensor(
+            rng_sensor, T_robot_sensor, Mini40Spec(sample_rate_hz=config.control_rate_hz)
+        )
+    else:
+        sensor = FBGToolSensor(rng_sensor, FBGSpec(sample_rate_hz=config.control_rate_hz))
+    pipeline = ForcePipeline(
+        ButterworthLowPass(config.lowpass_hz, config.control_rate_hz, config.lowpass_order),
+        config.tare_samples,
+        max_age_s=3.0 * dt,
+    )
+    ctrl = AdmittanceController(config.admittance, enabled=compliance)
+    ctrl.reset((float(p_start[0]), float(p_start[1]), float(p_start[2])))
+    teleop.reset(device.read(0.0), (float(p_start[0]), float(p_start[1]), float(p_start[2])))
+
+    n = int(path.duration_s / dt)
+    device_per_tick = config.haptic.rate_hz / config.control_rate_hz
+    tools = path.tool
+    push_mask = path.push_mask.tolist()
+    rec: list[tuple] = []
+    faults: list[str] = []
+    inverse3 = kin.inverse3
+    rod_from_psi = kin.rod_from_psi
+    fx = fy = fz = 0.0
+    for k in range(1, n + 1):
+        t = k * dt
+        reading = device.read(t)
+        p_ref, jaw = teleop.step(t, reading)
+        i_dev = min(int(k * device_per_tick), len(tools) - 1)
+        tool = tools[i_dev]
+        if tool != "forceps":
+            jaw = 0.0
+        est = pipeline.step(t, sensor.read(t))
+        cmd = ctrl.step(dt, p_ref, est)
+        if cmd.fault and (not faults or faults[-1] != cmd.fault):
+            faults.append(cmd.fault)
+        sp = cmd.p_setpoint
+        psi, phi, r = inverse3(sp[0], sp[1], sp[2])
+        robot.servo_jp((rod_from_psi(psi), phi, r, 0.0, jaw))
+        robot.step()
+        ts = robot.true_tool_state()
+        tip = ts.p_tip
+        p_tip = (float(tip[0]), float(tip[1]), float(tip[2]))
+        fx, fy, fz = phantom.step(dt, p_tip, ts.jaw_opening_rad, tool)
+        robot.apply_external_force((fx, fy, fz))
+        sensor.set_load(fx, fy, fz)
+        if isinstance(sensor, FBGToolSensor):
+            sensor.set_tool_pose(ts.T_robot_tool)
+        fm = teleop.feedback_force((est.fx, est.fy, est.fz), cmd.alert)
+        device.command_force(*fm)
+        off = cmd.offset
+        rec.append(
+            (
+                t,
+                *p_ref,
+                *p_tip,
+                *sp,
+                math.sqrt(fx * fx + fy * fy + fz * fz),
+                est.magnitude,
+                math.sqrt(off[0] ** 2 + off[1] ** 2 + off[2] ** 2),
+                _MODE_CODE[cmd.mode],
+                cmd.master_connected,
+                tool == "forceps",
+                push_mask[i_dev],
+            )
+        )
+    a = np.array(rec, dtype=float)
+    return TrialRecord(
+        t_s=a[:, 0],
+        p_ref_m=a[:, 1:4],
+        p_tip_m=a[:, 4:7],
+        p_setpoint_m=a[:, 7:10],
+        force_true_N=a[:, 10],
+        force_meas_N=a[:, 11],
+        offset_m=a[:, 12],
+        mode=a[:, 13].astype(np.int8),
+        connected=a[:, 14].astype(bool),
+        peel=a[:, 15].astype(bool),
+        push=a[:, 16].astype(bool),
+        membrane_state=str(phantom.membrane),
+        punctured=phantom.punctured,
+        faults=faults,
+    )
+
+
+# ---------------------------------------------------------------------------------- statistics
+def force_statistics_mN(force_N: FloatArray, bin_mN: float = 1.0) -> dict[str, float]:
+    """mean, mode, median, std, max (mN) of force samples (N). The mode is the centre of the
+    most populated ``bin_mN`` histogram bin. Empty input gives NaNs."""
+    f = np.asarray(force_N, float) * 1e3
+    if f.size == 0:
+        nan = float("nan")
+        return {"mean": nan, "mode": nan, "median": nan, "std": nan, "max": nan}
+    edges = np.arange(0.0, f.max() + bin_mN, bin_mN)
+    if edges.size < 2:
+        edges = np.array([0.0, bin_mN])
+    counts, edges = np.histogram(f, edges)
+    i = int(np.argmax(counts))
+    return {
+        "mean": float(f.mean()),
+        "mode": float(0.5 * (edges[i] + edges[i + 1])),
+        "median": float(np.median(f)),
+        "std": float(f.std()),
+        "max": float(f.max()),
+    }
+
+
+def count_episodes(above: NDArray[np.bool_]) -> int:
+    """Number of runs of True (rising edges, counting a run that starts at sample 0)."""
+    a = np.asarray(above, bool)
+    if a.size == 0:
+        return 0
+    return int(a[0]) + int(np.count_nonzero(a[1:] & ~a[:-1]))
+
+
+def trial_summary(rec: TrialRecord, config: PeelConfig) -> dict[str, object]:
+    """Per-trial figures (paper units)."""
+    ac = config.admittance
+    dt = 1.0 / config.control_rate_hz
+    contact = rec.peel & (rec.force_meas_N > ac.contact_on_N)
+    err = np.linalg.norm(rec.p_tip_m - rec.p_ref_m, axis=1)[rec.connected]
+    return {
+        "force_mN": force_statistics_mN(rec.force_meas_N[contact], config.mode_bin_mN),
+        "max_true_force_mN": float(rec.force_true_N.max() * 1e3),
+        "time_above_Fd_s": float(np.count_nonzero(rec.force_true_N > ac.desired_force_N) * dt),
+        "violations": count_episodes(rec.force_true_N > ac.threshold_force_N),
+        "over_threshold_episodes": count_episodes(rec.mode == _MODE_CODE[Mode.OVER_THRESHOLD]),
+        "max_adjustment_um": float(rec.offset_m.max() * 1e6),
+        "tracking_error_um": {
+            "mean": float(err.mean() * 1e6) if err.size else float("nan"),
+            "max": float(err.max() * 1e6) if err.size else float("nan"),
+        },
+        "membrane": rec.membrane_state,
+        "punctured": rec.punctured,
+        "pushes": count_episodes(rec.push),
+        "faults": rec.faults,
+        "duration_s": float(rec.t_s[-1]),
+    }
+
+
+def summarise(records: list[TrialRecord], config: PeelConfig) -> dict[str, object]:
+    """Overall figures over trials: pooled force statistics and tracking error, summed
+    violations, the largest adjustment; plus ``trials``, the per-trial summaries."""
+    ac = config.admittance
+    dt = 1.0 / config.control_rate_hz
+    per = [trial_summary(r, config) for r in records]
+    f = np.concatenate([r.force_meas_N[r.peel & (r.force_meas_N > ac.contact_on_N)] for r in records])
+    err = np.concatenate(
+        [np.linalg.norm(r.p_tip_m - r.p_ref_m, axis=1)[r.connected] for r in records]
+    )
+    return {
+        "force_mN": force_statistics_mN(f, config.mode_bin_mN),
+        "violations": int(sum(p["violations"] for p in per)),  # type: ignore[misc]
+        "trials_with_violation": int(sum(1 for p in per if p["violations"])),
+        "max_true_force_mN": float(max(r.force_true_N.max() for r in records) * 1e3),
+        "time_above_Fd_s": float(
+            sum(np.count_nonzero(r.force_true_N > ac.desired_force_N) for r in records) * dt
+        ),
+        "max_adjustment_um": float(max(r.offset_m.max() for r in records) * 1e6),
+        "tracking_error_um": {
+            "mean": float(err.mean() * 1e6) if err.size else float("nan"),
+            "max": float(err.max() * 1e6) if err.size else float("nan"),
+        },
+        "trials": per,
+    }
+
+
+@dataclass
+class PeelResult:
+    """Both arms of the experiment, their summaries, the first trial's records (for plots) and
+    the wall time (s) spent simulating ``simulated_s`` seconds."""
+
+    compliance: dict[str, object]
+    no_compliance: dict[str, object]
+    example_on: TrialRecord
+    example_off: TrialRecord
+    simulated_s: float
+    wall_s: float
+
+    def to_json(self, seed: int, trials: int) -> dict[str, object]:
+        return {
+            "seed": seed,
+            "trials": trials,
+            "compliance": self.compliance,
+            "no_compliance": self.no_compliance,
+            "simulated_s": self.simulated_s,
+            "wall_s": self.wall_s,
+            "real_time_factor": self.simulated_s / self.wall_s if self.wall_s > 0 else None,
+        }
+
+
+def run_trials(
+    trials: int,
+    seed: int,
+    config: PeelConfig | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> PeelResult:
+    """``trials`` seeded trials with compliance on, and the same with it off."""
+    if trials < 1:
+        raise ValueError(f"trials must be >= 1, got {trials}")
+    cfg = config if config is not None else load_peel_config()
+    on: list[TrialRecord] = []
+    off: list[TrialRecord] = []
+    t0 = time.perf_counter()
+    for i in range(trials):
+        on.append(run_trial(cfg, trial_rng(seed, i), compliance=True))
+        off.append(run_trial(cfg, trial_rng(seed, i), compliance=False))
+        if progress is not None:
+            progress(i + 1)
+    wall = time.perf_counter() - t0
+    simulated = float(sum(r.t_s[-1] for r in on) + sum(r.t_s[-1] for r in off))
+    return PeelResult(summarise(on, cfg), summarise(off, cfg), on[0], off[0], simulated, wall)

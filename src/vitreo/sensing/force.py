@@ -1,0 +1,446 @@
+"""Force pipeline of paper 000 (Sec. II-C, III-C): wrench, sensor models, filter, tare, magnitude.
+
+Sign convention: every force here is the force the environment (tissue) exerts **on the tool**,
+expressed in the robot frame unless a name says otherwise. The ATI mini40 under the eye phantom
+measures the opposite force (the tool pushing on the phantom) in its own frame; its model converts.
+
+Signal chain (one call per control tick, plain Python floats so that a 1 kHz tick stays cheap)::
+
+    sensor.read(t_s) -> WrenchSample (raw, robot frame, stamped)
+      -> ForcePipeline.step(t_s, sample): NaN / stale check -> tare (mean of the first 100
+         samples) -> Butterworth low-pass (73 Hz, run sample by sample) -> magnitude (eq. 14)
+      -> ForceEstimate(fx, fy, fz, magnitude, ok, fault)
+
+The default low-pass is a 2nd-order Butterworth designed by ``scipy.signal.butter`` (bilinear
+transform, cut-off pre-warped); its low-frequency group delay at 1 kHz is about 3.1 ms
+(:meth:`ButterworthLowPass.group_delay_s` computes it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+FloatArray = NDArray[np.float64]
+
+#: Number of noise samples drawn at once by the sensor models (amortises the Generator's cost).
+_NOISE_BLOCK = 1024
+
+
+def force_magnitude(fx: float, fy: float, fz: float) -> float:
+    """Magnitude of a force (N), eq. (14): sqrt(Fx^2 + Fy^2 + Fz^2)."""
+    return math.sqrt(fx * fx + fy * fy + fz * fz)
+
+
+@dataclass(frozen=True)
+class Wrench:
+    """A 6-axis wrench: force (3,) in N and torque (3,) in N m, about the frame's origin.
+
+    ``in_frame(T_b_a)`` re-expresses a wrench given in frame ``a`` in frame ``b`` (about b's
+    origin).
+    """
+
+    force: FloatArray
+    torque: FloatArray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        f = np.asarray(self.force, dtype=float).reshape(-1)
+        t = np.asarray(self.torque, dtype=float).reshape(-1)
+        if f.shape != (3,) or t.shape != (3,):
+            raise ValueError(f"wrench force and torque must be (3,), got {f.shape} and {t.shape}")
+        object.__setattr__(self, "force", f)
+        object.__setattr__(self, "torque", t)
+
+    @property
+    def magnitude(self) -> float:
+        """|force| (N), eq. (14)."""
+        return force_magnitude(*self.force)
+
+    def in_frame(self, T_b_a: FloatArray) -> Wrench:
+        """This wrench (expressed in frame a, about a's origin) expressed in frame b.
+
+        f_b = R_b_a f_a;  tau_b = R_b_a tau_a + t_b_a x f_b (moment transport to b's origin).
+        """
+        R = T_b_a[:3, :3]
+        t = T_b_a[:3, 3]
+        f_b = R @ self.force
+        tau_b = R @ self.torque + np.cross(t, f_b)
+        return Wrench(f_b, tau_b)
+
+    def to_array(self) -> FloatArray:
+        """(6,) [fx, fy, fz, tx, ty, tz]."""
+        return np.concatenate([self.force, self.torque])
+
+
+@dataclass(frozen=True, slots=True)
+class WrenchSample:
+    """One raw sensor sample: force on the tool in the robot frame (N), stamped.
+
+    Attributes:
+        fx, fy, fz: force components (N), robot frame; NaN when the device reports garbage.
+        stamp_s: time at which the sample was taken (s).
+    """
+
+    fx: float
+    fy: float
+    fz: float
+    stamp_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class ForceEstimate:
+    """Output of :class:`ForcePipeline`: filtered, tared force on the tool (robot frame).
+
+    Attributes:
+        fx, fy, fz: filtered force (N); zeros when not ``ok``.
+        magnitude: eq. (14) of the filtered force (N).
+        ok: False while taring or after a fault; a controller must not move on it.
+        fault: "" when ok, else ``"taring"``, ``"nan"`` or ``"stale"``.
+        stamp_s: stamp of the sample this estimate was computed from.
+    """
+
+    fx: float
+    fy: float
+    fz: float
+    magnitude: float
+    ok: bool
+    fault: str
+    stamp_s: float
+
+
+class ButterworthLowPass:
+    """A discrete Butterworth low-pass on 3 channels, run one sample at a time.
+
+    The design is ``scipy.signal.butter(order, cutoff_hz, fs=sample_rate_hz, output="sos")``;
+    :meth:`step` evaluates its second-order sections in transposed direct form II with Python
+    floats (no allocation), which is what ``scipy.signal.sosfilt`` computes.
+
+    Args:
+        cutoff_hz: -3 dB frequency (Hz); 73 Hz in paper 000, Sec. III-C.
+        sample_rate_hz: rate at which :meth:`step` is called (Hz).
+        order: filter order (even orders give whole sections); 2 by default.
+    """
+
+    def __init__(self, cutoff_hz: float = 73.0, sample_rate_hz: float = 1000.0, order: int = 2):
+        if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
+            raise ValueError(f"sample_rate_hz must be positive, got {sample_rate_hz}")
+        if not (math.isfinite(cutoff_hz) and 0 < cutoff_hz < sample_rate_hz / 2):
+            raise ValueError(
+                f"cutoff_hz must be in (0, {sample_rate_hz / 2}) (Nyquist), got {cutoff_hz}"
+            )
+        if order < 1 or order > 8:
+            raise ValueError(f"order must be in 1..8, got {order}")
+        self.cutoff_hz = float(cutoff_hz)
+        self.sample_rate_hz = float(sample_rate_hz)
+        self.order = int(order)
+        self.sos: FloatArray = signal.butter(order, cutoff_hz, fs=sample_rate_hz, output="sos")
+        # per section: (b0, b1, b2, a1, a2) as floats (a0 == 1 in scipy's sos)
+        self._coef = [
+            (float(s[0]), float(s[1]), float(s[2]), float(s[4]), float(s[5])) for s in self.sos
+        ]
+        self._dc_gain = [(b0 + b1 + b2) / (1.0 + a1 + a2) for b0, b1, b2, a1, a2 in self._coef]
+        self.reset()
+
+    def reset(self, initial: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        """Clear the state to the steady state of a constant input ``initial`` (N)."""
+        self._z: list[list[float]] = []
+        for ch in range(3):
+            zs: list[float] = []
+            x = initial[ch]
+            for (b0, _b1, b2, _a1, a2), g in zip(self._coef, self._dc_gain, strict=True):
+                y = g * x
+                # steady state of transposed DF-II: z1 = y - b0 x, z2 = b2 x - a2 y
+                zs.extend((y - b0 * x, b2 * x - a2 * y))
+                x = y
+            self._z.append(zs)
+
+    def step(self, x0: float, x1: float, x2: float) -> tuple[float, float, float]:
+        """Filter one 3-channel sample; returns the 3 outputs."""
+        out = [x0, x1, x2]
+        for ch in range(3):
+            x = out[ch]
+            z = self._z[ch]
+            i = 0
+            for b0, b1, b2, a1, a2 in self._coef:
+                y = b0 * x + z[i]
+                z[i] = b1 * x - a1 * y + z[i + 1]
+                z[i + 1] = b2 * x - a2 * y
+                x = y
+                i += 2
+            out[ch] = x
+        return out[0], out[1], out[2]
+
+    def frequency_response(self, f_hz: FloatArray) -> FloatArray:
+        """Complex response H(e^{j 2 pi f / fs}) at frequencies ``f_hz`` (Hz), via scipy."""
+        _, h = signal.sosfreqz(self.sos, worN=np.asarray(f_hz, float), fs=self.sample_rate_hz)
+        return h
+
+    def group_delay_s(self, f_hz: float = 1.0) -> float:
+        """Group delay (s) at ``f_hz`` (default: near DC, the delay a slow force sees)."""
+        b, a = signal.sos2tf(self.sos)
+        _, gd = signal.group_delay((b, a), w=[f_hz], fs=self.sample_rate_hz)
+        return float(gd[0]) / self.sample_rate_hz
+
+
+class Tare:
+    """Bias removal by averaging the first ``n_samples`` samples (100 in paper 000, Sec. III-C).
+
+    Feed samples with :meth:`add` until :attr:`done`; then :meth:`apply` subtracts the mean.
+    The tool must be out of contact while taring; the experiment guarantees that.
+    """
+
+    def __init__(self, n_samples: int = 100):
+        if n_samples < 1:
+            raise ValueError(f"tare n_samples must be >= 1, got {n_samples}")
+        self.n_samples = int(n_samples)
+        self.reset()
+
+    def reset(self) -> None:
+        self._sum = [0.0, 0.0, 0.0]
+        self._count = 0
+        self.bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def done(self) -> bool:
+        return self._count >= self.n_samples
+
+    def add(self, fx: float, fy: float, fz: float) -> bool:
+        """Accumulate one sample; returns True when the tare has just completed or was done."""
+        if self.done:
+            return True
+        self._sum[0] += fx
+        self._sum[1] += fy
+        self._sum[2] += fz
+        self._count += 1
+        if self.done:
+            n = float(self._count)
+            self.bias = (self._sum[0] / n, self._sum[1] / n, self._sum[2] / n)
+        return self.done
+
+    def apply(self, fx: float, fy: float, fz: float) -> tuple[float, float, float]:
+        b = self.bias
+        return fx - b[0], fy - b[1], fz - b[2]
+
+
+class ForcePipeline:
+    """Checks, tares, low-pass filters a stream of :class:`WrenchSample` and reports eq. (14).
+
+    Args:
+        lowpass: the filter (73 Hz Butterworth at the control rate by default).
+        tare_samples: samples averaged for the bias (100).
+        max_age_s: a sample older than this at ``step`` time is stale (default 3 control periods).
+
+    A NaN sample or a stale one gives ``ok=False`` with ``fault`` set and does not enter the
+    filter; the controller holds position on it. The fault is not latched here (the controller
+    latches it); the filter state is kept, so a later good sample continues smoothly.
+    """
+
+    def __init__(
+        self,
+        lowpass: ButterworthLowPass | None = None,
+        tare_samples: int = 100,
+        max_age_s: float = 0.003,
+    ):
+        if not (math.isfinite(max_age_s) and max_age_s > 0):
+            raise ValueError(f"max_age_s must be positive, got {max_age_s}")
+        self.lowpass = lowpass if lowpass is not None else ButterworthLowPass()
+        self.tare = Tare(tare_samples)
+        self.max_age_s = float(max_age_s)
+        self.reset()
+
+    def reset(self) -> None:
+        self.tare.reset()
+        self.lowpass.reset()
+
+    def step(self, t_s: float, sample: WrenchSample) -> ForceEstimate:
+        """Process the newest sample at control time ``t_s`` (s)."""
+        fx, fy, fz, stamp = sample.fx, sample.fy, sample.fz, sample.stamp_s
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
+            return ForceEstimate(0.0, 0.0, 0.0, 0.0, False, "nan", stamp)
+        if not math.isfinite(stamp) or t_s - stamp > self.max_age_s or stamp > t_s + 1e-9:
+            return ForceEstimate(0.0, 0.0, 0.0, 0.0, False, "stale", stamp)
+        tare = self.tare
+        if not tare.done:
+            tare.add(fx, fy, fz)
+            return ForceEstimate(0.0, 0.0, 0.0, 0.0, False, "taring", stamp)
+        b = tare.bias
+        gx, gy, gz = self.lowpass.step(fx - b[0], fy - b[1], fz - b[2])
+        return ForceEstimate(gx, gy, gz, math.sqrt(gx * gx + gy * gy + gz * gz), True, "", stamp)
+
+
+class _NoiseStream:
+    """Standard-normal (3,) draws served one at a time from blocks of a Generator."""
+
+    def __init__(self, rng: np.random.Generator):
+        self._rng = rng
+        self._block: list[list[float]] = []
+        self._i = _NOISE_BLOCK
+
+    def next3(self) -> list[float]:
+        if self._i >= len(self._block):
+            self._block = self._rng.standard_normal((_NOISE_BLOCK, 3)).tolist()
+            self._i = 0
+        v = self._block[self._i]
+        self._i += 1
+        return v
+
+
+@dataclass(frozen=True)
+class Mini40Spec:
+    """An ATI mini40 F/T sensor (calibration SI-20-1) read through a Net F/T / NetBox.
+
+    Defaults (documented physical parameters, docs/compliance.md): resolution 1/200 N in Fx, Fy and
+    1/100 N in Fz (ATI data sheet, SI-20-1, 16-bit DAQ); white noise one third of a resolution step
+    (std); bias drift a random walk of 0.2 mN/sqrt(s) per axis; an unknown initial bias (the
+    phantom's weight of 8 g on +z plus +-20 mN offsets) removed by the tare; sampled at
+    ``sample_rate_hz`` (the NetBox streams up to 7 kHz; 1 kHz here, the control rate).
+    """
+
+    resolution_N: tuple[float, float, float] = (0.005, 0.005, 0.01)
+    noise_std_N: tuple[float, float, float] = (0.005 / 3, 0.005 / 3, 0.01 / 3)
+    drift_N_per_sqrt_s: float = 2e-4
+    initial_bias_std_N: float = 0.02
+    phantom_weight_N: float = 0.008 * 9.81
+    sample_rate_hz: float = 1000.0
+
+
+class Mini40Sensor:
+    """Simulated ATI mini40 under the eye phantom (paper 000, Fig. 2(c)).
+
+    The phantom sits on the sensing surface, so the sensor measures the force the tool exerts on the
+    phantom, ``-f_on_tool``, in the sensor frame, plus the phantom's weight, bias, drift, noise and
+    quantisation to the resolution step. :meth:`read` converts the measurement back to the force on
+    the tool in the robot frame (as a real driver would with the known mounting
+    ``T_robot_sensor``).
+
+    Use: the world calls :meth:`set_load` with the true force on the tool (robot frame, N) each
+    tick; the controller side calls :meth:`read` (the ``ForceTorqueSensor`` Protocol).
+    """
+
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        T_robot_sensor: FloatArray | None = None,
+        spec: Mini40Spec | None = None,
+    ):
+        self.spec = spec if spec is not None else Mini40Spec()
+        T = np.eye(4) if T_robot_sensor is None else np.asarray(T_robot_sensor, float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError("T_robot_sensor must be a finite (4, 4) transform")
+        self.R_robot_sensor = T[:3, :3].copy()
+        self._R_rs = T[:3, :3].tolist()
+        self._noise = _NoiseStream(rng)
+        self._rng = rng
+        self.sample_period_s = 1.0 / self.spec.sample_rate_hz
+        # the sensor is mounted level, +z up: the phantom's weight presses along -z_sensor
+        self._weight_sensor = [0.0, 0.0, -self.spec.phantom_weight_N]
+        b0 = rng.normal(0.0, self.spec.initial_bias_std_N, 3)
+        self._bias = b0.tolist()
+        self._load_robot = [0.0, 0.0, 0.0]
+        self._last_stamp = -math.inf
+        self._last = WrenchSample(math.nan, math.nan, math.nan, -math.inf)
+
+    @property
+    def true_bias_sensor_N(self) -> tuple[float, float, float]:
+        """The current bias (sensor frame, N), phantom weight excluded; for tests."""
+        return (self._bias[0], self._bias[1], self._bias[2])
+
+    def set_load(self, fx: float, fy: float, fz: float) -> None:
+        """The true force on the tool (robot frame, N) from now on."""
+        self._load_robot = [fx, fy, fz]
+
+    def read(self, t_s: float) -> WrenchSample:
+        """Newest sample available at ``t_s``: a new one each sample period, else the last one."""
+        period = self.sample_period_s
+        if t_s - self._last_stamp < period - 1e-12:
+            return self._last
+        stamp = math.floor(t_s / period + 1e-9) * period
+        spec = self.spec
+        R = self._R_rs
+        lx, ly, lz = self._load_robot
+        # force on the phantom = -force on the tool; into the sensor frame: R_sensor_robot = R^T
+        ps = [-(R[0][i] * lx + R[1][i] * ly + R[2][i] * lz) for i in range(3)]
+        dt = period if math.isinf(self._last_stamp) else stamp - self._last_stamp
+        n = self._noise.next3()
+        d = self._noise.next3()
+        sq = spec.drift_N_per_sqrt_s * math.sqrt(max(dt, 0.0))
+        meas = [0.0, 0.0, 0.0]
+        for i in range(3):
+            self._bias[i] += sq * d[i]
+            v = ps[i] + self._weight_sensor[i] + self._bias[i] + spec.noise_std_N[i] * n[i]
+            q = spec.resolution_N[i]
+            meas[i] = round(v / q) * q
+        # back to the force on the tool in the robot frame: f_tool = -R_robot_sensor m
+        fx = -(R[0][0] * meas[0] + R[0][1] * meas[1] + R[0][2] * meas[2])
+        fy = -(R[1][0] * meas[0] + R[1][1] * meas[1] + R[1][2] * meas[2])
+        fz = -(R[2][0] * meas[0] + R[2][1] * meas[1] + R[2][2] * meas[2])
+        self._last_stamp = stamp
+        self._last = WrenchSample(fx, fy, fz, stamp)
+        return self._last
+
+
+@dataclass(frozen=True)
+class FBGSpec:
+    """A 3-axis FBG tool-tip force sensor (He et al., ICRA 2014, ref. [17] of paper 000).
+
+    resolution 0.35 mN (the sensitivity paper 000 quotes), white noise a third of that (std), a
+    slow temperature-like drift of 0.05 mN/sqrt(s); interrogator at ``sample_rate_hz``.
+    """
+
+    resolution_N: float = 0.35e-3
+    noise_std_N: float = 0.35e-3 / 3
+    drift_N_per_sqrt_s: float = 5e-5
+    sample_rate_hz: float = 1000.0
+
+
+class FBGToolSensor:
+    """Simulated FBG force sensor at the tool tip, measuring in the tool frame.
+
+    Same interface as :class:`Mini40Sensor`: the world calls :meth:`set_load` (force on the tool,
+    robot frame) and :meth:`set_tool_pose` (``T_robot_tool``); :meth:`read` returns the force on the
+    tool in the robot frame, rotated back with the tool pose known to the controller.
+    """
+
+    def __init__(self, rng: np.random.Generator, spec: FBGSpec | None = None):
+        self.spec = spec if spec is not None else FBGSpec()
+        self._noise = _NoiseStream(rng)
+        self.sample_period_s = 1.0 / self.spec.sample_rate_hz
+        self._R = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+        self._bias = [0.0, 0.0, 0.0]
+        self._load_robot = [0.0, 0.0, 0.0]
+        self._last_stamp = -math.inf
+        self._last = WrenchSample(math.nan, math.nan, math.nan, -math.inf)
+
+    def set_tool_pose(self, T_robot_tool: FloatArray) -> None:
+        self._R = np.asarray(T_robot_tool, float)[:3, :3].tolist()
+
+    def set_load(self, fx: float, fy: float, fz: float) -> None:
+        self._load_robot = [fx, fy, fz]
+
+    def read(self, t_s: float) -> WrenchSample:
+        period = self.sample_period_s
+        if t_s - self._last_stamp < period - 1e-12:
+            return self._last
+        stamp = math.floor(t_s / period + 1e-9) * period
+        R = self._R
+        lx, ly, lz = self._load_robot
+        f_tool = [R[0][i] * lx + R[1][i] * ly + R[2][i] * lz for i in range(3)]
+        n = self._noise.next3()
+        d = self._noise.next3()
+        spec = self.spec
+        sq = spec.drift_N_per_sqrt_s * math.sqrt(period)
+        q = spec.resolution_N
+        m = [0.0, 0.0, 0.0]
+        for i in range(3):
+            self._bias[i] += sq * d[i]
+            m[i] = round((f_tool[i] + self._bias[i] + spec.noise_std_N * n[i]) / q) * q
+        fx = R[0][0] * m[0] + R[0][1] * m[1] + R[0][2] * m[2]
+        fy = R[1][0] * m[0] + R[1][1] * m[1] + R[1][2] * m[2]
+        fz = R[2][0] * m[0] + R[2][1] * m[1] + R[2][2] * m[2]
+        self._last_stamp = stamp
+        self._last = WrenchSample(fx, fy, fz, stamp)
+        return self._last
