@@ -349,7 +349,6 @@ def _lm_pose_points(
     K = camera.K
     a = 1.0 / pixel_noise_px**2
     b = 1.0 / point_prior_m**2
-    n = len(p0)
     eye3 = np.eye(3)
     p = p0.copy()
 
@@ -364,7 +363,6 @@ def _lm_pose_points(
     lam = 1e-3
     converged = False
     it = 0
-    S_info = np.eye(6)
     for it in range(1, max_iterations + 1):  # noqa: B007
         w = robust_weights(norms, loss, scale_px) * a
         R = T[:3, :3]
@@ -418,7 +416,6 @@ def _lm_pose_points(
     Hxp = np.einsum("nai,naj->nij", Jxw, Jp)
     Hpp = np.einsum("nai,naj->nij", Jp * w[:, None, None], Jp) + b * eye3
     S_info = Hxx - np.einsum("nij,njk,nlk->il", Hxp, np.linalg.inv(Hpp), Hxp)
-    del n
     return T, p, it, converged, S_info
 
 
@@ -586,7 +583,7 @@ def register_camera_to_robot(
         weights = robust_weights(res, loss, loss_scale_px)
     n_in = int(inliers.sum())
     rms = float(np.sqrt(np.mean(res[inliers] ** 2))) if n_in else math.inf
-    J = camera.jacobian_pose(p_eval @ T[:3, :3].T + T[:3, 3])
+    J = pose_jacobian(camera.K, p_eval @ T[:3, :3].T + T[:3, 3])
     if not refine_points:
         H = np.einsum("nai,naj->ij", J * weights[:, None, None], J)
         dof = max(2.0 * float(weights.sum()) - 6.0, 1.0)

@@ -123,14 +123,25 @@ def backprojection_errors_m(
     """(M,) error (m) of the known-depth back-projection of Sec. II-E with an estimated pose.
 
     Each true point is projected with the true pose; its depth is taken from the estimated pose,
-    the pixel is back-projected with the estimated pose, and compared with the true point.
+    the pixel is back-projected with the estimated pose, and compared with the true point. A
+    grossly wrong pose may give a point a negative depth: ``p = z K^-1 [u, v, 1]`` is then still
+    evaluated (a large, finite error) rather than refused.
     """
     uv = camera.project_points(T_true, p_robot)
     z_est = p_robot @ T_est[2, :3] + T_est[2, 3]
-    p_cam = camera.backproject(uv, z_est)
+    rays = uv @ camera.K_inv[:2, :2].T + camera.K_inv[:2, 2]
+    p_cam = np.column_stack([rays, np.ones(len(rays))]) * z_est[:, None]
     Ti = inverse(T_est)
     p_back = p_cam @ Ti[:3, :3].T + Ti[:3, 3]
     return np.linalg.norm(p_back - p_robot, axis=1)
+
+
+def reprojection_residuals_px(
+    camera: PinholeCamera, T_est: FloatArray, p_robot: FloatArray, uv: FloatArray
+) -> FloatArray:
+    """(N,) ``|project(T_est p) - uv|`` (px), by ``h [u, v, 1] = K T p`` even for z <= 0."""
+    h = p_robot @ (camera.K @ T_est[:3, :3]).T + camera.K @ T_est[:3, 3]
+    return np.linalg.norm(h[:, :2] / h[:, 2:] - uv, axis=1)
 
 
 def _figures(
@@ -144,11 +155,7 @@ def _figures(
     solve_s: float,
 ) -> MethodResult:
     back = backprojection_errors_m(camera, T_true, T_est, p_held_out) * 1e6
-    z = p_reg @ T_est[2, :3] + T_est[2, 3]
-    if np.all(z > 0):
-        res = np.linalg.norm(camera.project_points(T_est, p_reg) - uv, axis=1)
-    else:
-        res = np.full(len(p_reg), np.inf)
+    res = reprojection_residuals_px(camera, T_est, p_reg, uv)
     figures = {
         "rotation_error_deg": float(np.degrees(rotation_distance(T_est[:3, :3], T_true[:3, :3]))),
         "translation_error_um": float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]) * 1e6),
