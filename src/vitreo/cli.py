@@ -27,7 +27,7 @@ app = typer.Typer(
 )
 
 #: Modules under vitreo.commands whose ``register(app)`` adds their commands.
-COMMAND_MODULES: list[str] = ["omsr", "ibvs", "calibrate"]
+COMMAND_MODULES: list[str] = ["omsr", "ibvs", "calibrate", "ibvs_run"]
 
 
 def _version_callback(value: bool) -> None:

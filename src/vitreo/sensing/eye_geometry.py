@@ -28,7 +28,7 @@ Frames (all SI, metres and radians):
 from __future__ import annotations
 
 import math
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Literal
 
 import numpy as np
@@ -277,17 +277,29 @@ def _point_at_chord_from_limbus(
     return ellipsoid_point(config, 0.5 * (lo + hi), azimuth)
 
 
+@lru_cache(maxsize=64)
+def _marker_eye(config: EyeSceneConfig) -> tuple[float, float, float]:
+    az = math.radians(config.eye.marker_angle_deg)
+    p = _point_at_chord_from_limbus(config, az, config.eye.marker_from_limbus_mm / 1000.0)
+    return (float(p[0]), float(p[1]), float(p[2]))
+
+
+@lru_cache(maxsize=64)
+def _site_eye(config: EyeSceneConfig) -> tuple[float, float, float]:
+    az = math.radians(config.eye.site_angle_deg)
+    p = _point_at_chord_from_limbus(config, az, config.eye.site_from_limbus_mm / 1000.0)
+    return (float(p[0]), float(p[1]), float(p[2]))
+
+
 def marker_eye(config: EyeSceneConfig) -> FloatArray:
     """Centre of the orientation marker (eye frame, m): on the sclera, at ``marker_angle_deg``
     (45 deg inferotemporal by default), ``marker_from_limbus_mm`` outside the limbus."""
-    az = math.radians(config.eye.marker_angle_deg)
-    return _point_at_chord_from_limbus(config, az, config.eye.marker_from_limbus_mm / 1000.0)
+    return np.array(_marker_eye(config))
 
 
 def site_eye(config: EyeSceneConfig) -> FloatArray:
     """The injection site (eye frame, m): inferotemporal, 3.5-4 mm (chord) from the limbus."""
-    az = math.radians(config.eye.site_angle_deg)
-    return _point_at_chord_from_limbus(config, az, config.eye.site_from_limbus_mm / 1000.0)
+    return np.array(_site_eye(config))
 
 
 def tip_frame_at(config: EyeSceneConfig, p_tip_eye: ArrayLike, z_axis_eye: ArrayLike) -> FloatArray:

@@ -85,6 +85,14 @@ class FeatureVector:
     reason: str = ""
 
 
+@dataclass(frozen=True)
+class FeatureMeasurement:
+    """Features with the time (s) the frames were taken, so consumers can reject stale data."""
+
+    features: FeatureVector
+    stamp_s: float
+
+
 def image_scaling(width: int, height: int) -> tuple[float, float, float]:
     """``(u0, v0, s)`` of the scaled image coordinates ``x = (u - u0)/s, y = (v - v0)/s``."""
     return (width - 1) / 2.0, (height - 1) / 2.0, width / 2.0

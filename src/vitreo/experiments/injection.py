@@ -1,0 +1,225 @@
+"""Autonomous intravitreal-injection navigation (paper 001, Sec. 3.1, Fig. 6-7, Table 1).
+
+:func:`run_navigation` builds the :class:`~vitreo.sim.injection_env.InjectionEnv`, computes the
+desired features of the reference-path nodes with the run's feature source (the "target images"),
+builds the controller named in :data:`CONTROLLERS`, runs it for ``steps`` control steps with the
+eye-rotation schedule, and returns the history with the Table 1 measures.
+
+A controller is a plain object with ``reset()`` and ``step(dt, FeatureMeasurement) -> twist``
+(6,) ``[v m/s, omega rad/s]`` in the needle-tip frame; the experiment integrates the twist over
+one control period (``delta_T = exp(twist * dt)``) and hands it to the environment. A factory
+``(context: NavigationContext) -> controller`` is registered in :data:`CONTROLLERS`; issue 7 adds
+"p" and "smc".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field
+
+from vitreo.config import StrictModel
+from vitreo.control.ibvs_classical import (
+    ClassicalIBVS,
+    ClassicalIBVSConfig,
+    numerical_interaction_matrix,
+)
+from vitreo.geometry.se3 import se3_exp
+from vitreo.report import Table
+from vitreo.sensing.iris import FeatureMeasurement, analytic_features_batch
+from vitreo.sim.injection_env import EyeRotationEvent, InjectionEnv, InjectionEnvConfig
+from vitreo.sim.injection_measures import RunHistory, table1_measures
+from vitreo.sim.injection_path import ReferencePath
+
+FloatArray = NDArray[np.float64]
+
+
+class NavigationController(Protocol):
+    def reset(self) -> None: ...
+
+    def step(self, dt: float, measurement: FeatureMeasurement) -> FloatArray: ...
+
+
+@dataclass(frozen=True)
+class NavigationContext:
+    """What a controller factory may use.
+
+    Attributes:
+        env: the environment (its scene configuration is the calibrated model).
+        path: the reference path at zero eye rotation.
+        node_targets: (M, 14) desired features at the path nodes (run's feature source).
+        dense_targets: (K, 14) analytic desired features along the dense path.
+        rng: for controllers that need randomness.
+    """
+
+    env: InjectionEnv
+    path: ReferencePath
+    node_targets: FloatArray
+    dense_targets: FloatArray
+    rng: np.random.Generator
+
+
+ControllerFactory = Callable[[NavigationContext], NavigationController]
+
+
+def make_classical(context: NavigationContext) -> ClassicalIBVS:
+    """The calibrated peer: L estimated numerically at every node from the calibrated scene."""
+    scene = context.env.scene
+
+    def model(T: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+        return analytic_features_batch(scene, T, np.zeros(3))
+
+    L = np.stack([numerical_interaction_matrix(model, T) for T in context.path.nodes])
+    return ClassicalIBVS(
+        ClassicalIBVSConfig(), context.node_targets, L, feature_scale(context.dense_targets)
+    )
+
+
+def feature_scale(dense_targets: FloatArray, floor: float = 1e-3) -> FloatArray:
+    """Spread (std, floored) of each feature along the dense reference path, (14,)."""
+    return np.maximum(np.nanstd(dense_targets, axis=0), floor)
+
+
+#: Registered navigation controllers, by CLI name.
+CONTROLLERS: dict[str, ControllerFactory] = {"classical": make_classical}
+
+
+class NavigationConfig(StrictModel):
+    """One navigation run."""
+
+    env: InjectionEnvConfig = InjectionEnvConfig()
+    steps: int = Field(400, ge=1, le=20000)
+    balance_window: int = Field(50, ge=2)
+
+
+@dataclass
+class NavigationResult:
+    """A navigation run: per-step history, the Table 1 measures, the reference paths."""
+
+    history: RunHistory
+    measures: dict[str, float | int | bool | None]
+    path_start: ReferencePath
+    path_final: ReferencePath
+    rejected_steps: int
+    held_steps: int
+    abort_reason: str
+
+    def to_json(self) -> dict[str, object]:
+        out: dict[str, object] = dict(self.measures)
+        out["rejected_steps"] = self.rejected_steps
+        out["abort_reason"] = self.abort_reason
+        out["steps"] = len(self.history.features) - 1
+        return out
+
+
+def run_navigation(
+    config: NavigationConfig,
+    controller: str,
+    rng: np.random.Generator,
+    schedule: list[EyeRotationEvent] | tuple[EyeRotationEvent, ...] = (),
+    progress: Callable[[int], None] | None = None,
+    frame_sink: Callable[[NDArray[np.uint8], NDArray[np.uint8]], None] | None = None,
+) -> NavigationResult:
+    """Run the whole navigation with controller ``controller`` (a key of :data:`CONTROLLERS`)."""
+    if controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r}; known: {sorted(CONTROLLERS)}")
+    env = InjectionEnv(config.env)
+    try:
+        path0 = env.reference_path(np.zeros(3))
+        node_targets = np.stack([env.features_at(T, np.zeros(3)).values for T in path0.nodes])
+        if not np.all(np.isfinite(node_targets)):
+            raise ValueError("target features invalid at some path node (iris not visible)")
+        dense_targets, _ = analytic_features_batch(env.scene, path0.dense, np.zeros(3))
+        env.reset(rng, schedule=tuple(schedule))
+        ctx = NavigationContext(env, path0, node_targets, dense_targets, rng)
+        ctrl = CONTROLLERS[controller](ctx)
+        ctrl.reset()
+        dt = env.config.control_period_s
+        feats = []
+        meas = env.observe()
+        feats.append(meas.features.values)
+        _emit_frames(env, frame_sink)
+        for k in range(config.steps):
+            twist = np.asarray(ctrl.step(dt, meas), dtype=float)
+            env.apply(se3_exp(twist * dt))
+            meas = env.observe()
+            feats.append(meas.features.values)
+            _emit_frames(env, frame_sink)
+            if progress is not None:
+                progress(k + 1)
+        history = RunHistory(
+            features=np.stack(feats),
+            T_world_tip=np.stack(env.log.T_world_tip),
+            eye_rotation=np.stack(env.log.eye_rotation),
+            collision=np.array(env.log.collision),
+            f_start=node_targets[0],
+            f_end=node_targets[-1],
+            aborted=env.aborted,
+        )
+        measures = table1_measures(env.scene, history, 0, config.balance_window)
+        return NavigationResult(
+            history=history,
+            measures=measures,
+            path_start=path0,
+            path_final=env.reference_path(),
+            rejected_steps=sum(1 for r in env.log.rejected if r),
+            held_steps=int(getattr(ctrl, "held_steps", 0)),
+            abort_reason=env.abort_reason,
+        )
+    finally:
+        env.close()
+
+
+def _emit_frames(
+    env: InjectionEnv, sink: Callable[[NDArray[np.uint8], NDArray[np.uint8]], None] | None
+) -> None:
+    """Hand both camera frames of this step to ``sink`` (rendering them for analytic runs)."""
+    if sink is None:
+        return
+    frames = env.last_frames if env.config.features == "rendered" else None
+    sink(*(frames or env.render_pair()))
+
+
+def feature_source_config(
+    base: NavigationConfig, source: Literal["analytic", "rendered"], steps: int | None = None
+) -> NavigationConfig:
+    """``base`` with another feature source (and step count)."""
+    env = base.env.model_copy(update={"features": source})
+    return base.model_copy(update={"env": env, "steps": steps or base.steps})
+
+
+#: Table 1 rows: (label, our JSON key).
+TABLE1_ROWS: tuple[tuple[str, str], ...] = (
+    ("Rise steps", "rise_steps"),
+    ("Overshoot", "overshoot"),
+    ("Standard deviation of balance position", "balance_std"),
+    ("Final translation error (mm)", "final_translation_error_mm"),
+    ("Final rotation error (rad)", "final_rotation_error_rad"),
+    ("Distance injection site - iris edge (mm)", "site_to_iris_edge_mm"),
+    ("Angle of injection point from horizontal (rad)", "site_angle_rad"),
+    ("Steps with needle-eye collision", "collisions"),
+    ("Aborted", "aborted"),
+)
+
+
+def table1_rows(result: NavigationResult, label: str) -> Table:
+    """Our measures beside the paper's Table 1 (baseline P controller and proposed method)."""
+    from vitreo.paper import ibvs_figures
+
+    t1 = ibvs_figures()["table1"]
+    cols = list(t1["columns"])
+    table = Table(
+        f"Table 1 measures: {label}",
+        ["measure", "vitreo", "paper baseline", "paper proposed"],
+        caption="paper: He et al. 2022, Table 1 (simulation; eye rotated (5, 5, 0) deg at "
+        "step 200)",
+    )
+    for name, key in TABLE1_ROWS:
+        paper_b = t1["baseline"][cols.index(key)] if key in cols else "-"
+        paper_p = t1["proposed"][cols.index(key)] if key in cols else "-"
+        table.add_row(name, result.measures.get(key), paper_b, paper_p)
+    return table
