@@ -262,6 +262,10 @@ GREEN_HSV = ((40, 120, 60), (85, 255, 255))
 MIN_MARKER_PX = 3
 #: An iris mask that fills less than this fraction of its fitted ellipse is called occluded.
 MIN_FILL_FRACTION = 0.93
+#: ... and so is an edge of which less than this fraction lies within ``EDGE_INLIER_PX`` of the
+#: fitted ellipse (a notch cut into the outline by an instrument).
+MIN_EDGE_INLIERS = 0.95
+EDGE_INLIER_PX = 1.5
 
 
 @dataclass(frozen=True)
@@ -339,6 +343,13 @@ def camera_features(config: EyeSceneConfig, rgb: NDArray[np.uint8]) -> CameraFea
     ellipse_area_px = math.pi * (-f0) / math.sqrt(det) * s * s
     if cv2.countNonZero(iris_mask) < MIN_FILL_FRACTION * ellipse_area_px:
         return CameraFeatures(nan, False, "iris occluded (blob does not fill its ellipse)")
+    x, y = (pts[:, 0] - u0) / s, (pts[:, 1] - v0) / s
+    f = x * x + conic[0] * x * y + conic[1] * y * y + conic[2] * x + conic[3] * y + conic[4]
+    gx = 2 * x + conic[0] * y + conic[2]
+    gy = conic[0] * x + 2 * conic[1] * y + conic[3]
+    dist_px = np.abs(f) / np.maximum(np.hypot(gx, gy), 1e-12) * s  # first-order distance
+    if np.mean(dist_px < EDGE_INLIER_PX) < MIN_EDGE_INLIERS:
+        return CameraFeatures(nan, False, "iris occluded (edge departs from its ellipse)")
     m = cv2.moments(marker_mask, binaryImage=True)
     if m["m00"] < MIN_MARKER_PX:
         return CameraFeatures(nan, False, "orientation marker not found")
