@@ -54,14 +54,31 @@ class PositionLoopConfig(StrictModel):
     max_speed_m_s: float = Field(0.01, gt=0.0, le=0.05, description="tip speed bound")
     max_accel_m_s2: float = Field(0.1, gt=0.0, le=10.0, description="tip acceleration bound")
     use_vision: bool = True
-    vision_gain: float = Field(0.5, gt=0.0, le=1.0, description="error filter gain per frame")
+    vision_gain_min: float = Field(
+        0.1, gt=0.0, le=1.0, description="floor of the running-mean gain 1/n of the error estimate"
+    )
+    settle_before_measure_s: float = Field(
+        0.08, ge=0.0, le=1.0, description="frames exposed sooner after a joint command are unused"
+    )
+    new_target_distance_m: float = Field(
+        20e-6, gt=0.0, description="a setpoint jump above this restarts the error average"
+    )
     max_vision_age_s: float = Field(0.1, gt=0.0, le=1.0, description="older frames are stale")
     max_correction_m: float = Field(150e-6, gt=0.0, le=1e-3, description="|error_hat| bound")
     max_frame_error_m: float = Field(
         300e-6, gt=0.0, le=5e-3, description="a frame's error above this is rejected as outlier"
     )
+    correction_deadband_m: float = Field(
+        0.7e-6, ge=0.0, le=20e-6, description="apply a new correction once it moved this much"
+    )
     backlash_compensation: tuple[float, float, float] | None = Field(
         None, description="nominal dead bands of [dl_d, Phi, R] (m, rad, m) or None"
+    )
+    unidirectional_approach: bool = Field(
+        False, description="finish every joint move in the + direction (with backlash comp.)"
+    )
+    approach_time_s: float = Field(
+        0.03, gt=0.0, le=1.0, description="time constant of the return from an undershoot"
     )
     limit_margin: tuple[float, float, float] = (1e-4, 1e-3, 1e-4)
     history_s: float = Field(0.25, gt=0.0, le=2.0, description="encoder history for latency")
@@ -76,6 +93,7 @@ class PositionStatus:
     vision_fresh: bool = False
     frames_used: int = 0
     frames_rejected: int = 0
+    corrections: int = 0
     ref_moving: bool = False
 
 
@@ -108,6 +126,9 @@ class OmsrPositionController:
         self.status = PositionStatus()
         bl = self.config.backlash_compensation
         self._half_bl = [0.0, 0.0, 0.0] if bl is None else [0.5 * b for b in bl]
+        #: extra undershoot beyond 1.5 dead bands, so that a joint without backlash still turns
+        self._res_guard = [0.5e-6, 5e-6, 0.5e-6]
+        self._under_decay = 0.0
         self.reset()
 
     def reset(self, measured_jp: Sequence[float] | None = None) -> None:
@@ -117,9 +138,16 @@ class OmsrPositionController:
         self._ref: list[float] | None = None
         self._vel = [0.0, 0.0, 0.0]
         self.error_hat = [0.0, 0.0, 0.0]
+        self.correction = [0.0, 0.0, 0.0]
+        self._n_avg = 0
+        self._last_cmd_change_t = -math.inf
+        self._last_setpoint = [math.nan, math.nan, math.nan]
+        self._under = [0.0, 0.0, 0.0]
+        self._holding = [False, False, False]
         self._last_vision_t = -math.inf
         self._dir = [0.0, 0.0, 0.0]
         self._last_target = [math.nan, math.nan, math.nan]
+        self._last_cmd = [math.nan, math.nan, math.nan]
         self._hold: list[float] | None = None
         self.status = PositionStatus()
         self._hist: list[tuple[float, float, float, float, float]] = []
@@ -176,6 +204,8 @@ class OmsrPositionController:
             return
         if self.t_s - obs.stamp_s > cfg.max_vision_age_s:
             return
+        if obs.stamp_s < self._last_cmd_change_t + cfg.settle_before_measure_s:
+            return
         rec = self._jp_at(obs.stamp_s)
         if rec is None:
             return
@@ -188,13 +218,19 @@ class OmsrPositionController:
         if not (abs(ex) <= lim and abs(ey) <= lim and abs(ez) <= lim):
             st.frames_rejected += 1
             return
-        g = cfg.vision_gain
+        self._n_avg += 1
+        g = max(1.0 / self._n_avg, cfg.vision_gain_min)
         e = self.error_hat
         e[0] += g * (ex - e[0])
         e[1] += g * (ey - e[1])
         e[2] += g * (ez - e[2])
         self._last_vision_t = self.t_s
         st.frames_used += 1
+        c = self.correction
+        db = cfg.correction_deadband_m
+        if abs(e[0] - c[0]) > db or abs(e[1] - c[1]) > db or abs(e[2] - c[2]) > db:
+            c[0], c[1], c[2] = e[0], e[1], e[2]
+            st.corrections += 1
 
     # ------------------------------------------------------------------ the tick
     def step(
@@ -208,6 +244,8 @@ class OmsrPositionController:
         """One control tick; returns ``servo_jp`` (5,) for the drives (m / rad)."""
         cfg = self.config
         st = self.status
+        if dt != self._dt:
+            self._under_decay = math.exp(-dt / cfg.approach_time_s)
         self._dt = dt
         self.t_s += dt
         if st.mode is Mode.SAFE_HOLD:
@@ -243,13 +281,18 @@ class OmsrPositionController:
             self._hist_i = (self._hist_i + 1) % n_hist
         if self._ref is None:
             self._ref = list(self._model_tip(measured_jp))
+        ls = self._last_setpoint
+        jump = cfg.new_target_distance_m
+        if not (abs(sx - ls[0]) <= jump and abs(sy - ls[1]) <= jump and abs(sz - ls[2]) <= jump):
+            self._n_avg = 0  # a new target: the motion error there is averaged afresh
+            ls[0], ls[1], ls[2] = sx, sy, sz
         # vision
         st.vision_fresh = False
         if cfg.use_vision and observation is not None:
             before = st.frames_used
             self._use_observation(observation, measured_jp)
             st.vision_fresh = st.frames_used > before
-        e = self.error_hat
+        e = self.correction
         c2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
         if c2 > cfg.max_correction_m**2:
             return self._fault(
@@ -292,14 +335,37 @@ class OmsrPositionController:
         out = self._out
         tgt = (rod, phi, r)
         hb = self._half_bl
+        under = self._under
+        uni = cfg.unidirectional_approach
         for i in range(3):
             last = self._last_target[i]
-            if tgt[i] > last:
+            cmd = tgt[i]
+            if uni:
+                # a decrease is overshot by the dead band and approached again from below: the
+                # undershoot is held until the encoder has got down there, then released slowly
+                if cmd < last:
+                    under[i] = 3.0 * hb[i] + self._res_guard[i]
+                    self._holding[i] = True
+                elif self._holding[i]:
+                    if measured_jp[i] <= out[i] + hb[i] + self._res_guard[i]:
+                        self._holding[i] = False
+                elif under[i] > 0.0:
+                    # exponential return: the command slows down to zero speed, so the drive
+                    # does not overshoot and the load ends pushed from below
+                    u = under[i] * self._under_decay
+                    under[i] = u if u > self._res_guard[i] * 0.02 else 0.0
+                cmd -= under[i]
+            prev = self._last_cmd[i]
+            if cmd > prev:
                 self._dir[i] = 1.0
-            elif tgt[i] < last:
+            elif cmd < prev:
                 self._dir[i] = -1.0
+            self._last_cmd[i] = cmd
             self._last_target[i] = tgt[i]
-            out[i] = tgt[i] + self._dir[i] * hb[i]
+            o = cmd + self._dir[i] * hb[i]
+            if o != out[i]:
+                self._last_cmd_change_t = self.t_s
+            out[i] = o
         out[3] = theta_gamma[0]
         out[4] = theta_gamma[1]
         return list(out)

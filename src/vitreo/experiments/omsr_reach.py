@@ -68,9 +68,15 @@ class ReachConfig(StrictModel):
     microscope_latency_s: float = Field(0.02, ge=0.0, le=0.5)
     pixel_noise_px: float = Field(0.3, ge=0.0, le=5.0)
     measure_frames: int = Field(6, ge=1, le=60, description="frames averaged per measurement")
+    registration_frames: int = Field(12, ge=1, le=120, description="frames averaged per pose")
+    registration_margin_m: float = Field(
+        0.5e-3, ge=0.0, le=3e-3, description="registration poses span the workspace +- this"
+    )
     max_time_per_point_s: float = Field(3.0, gt=0.0)
     settle_band_m: float = Field(1e-6, gt=0.0)
-    converged_step_m: float = Field(0.1e-6, gt=0.0, description="error-estimate change per frame")
+    calm_frames: int = Field(
+        6, ge=1, le=120, description="frames without a new correction that end a closed-loop move"
+    )
     identify_kinematics: bool = True
     backlash_compensation: bool = True
     geometry: OmsrGeometry = OmsrGeometry()
@@ -206,7 +212,11 @@ class _World:
         return self.robot.joint_limits()
 
     def run_point(
-        self, ctrl: OmsrPositionController, target: FloatArray, theta: float
+        self,
+        ctrl: OmsrPositionController,
+        target: FloatArray,
+        theta: float,
+        frames_wanted: int | None = None,
     ) -> PointOutcome:
         """Drive to ``target`` until settled (or the time cap), then average ``measure_frames``
         microscope frames."""
@@ -219,15 +229,17 @@ class _World:
         max_ticks = round(cfg.max_time_per_point_s / dt)
         samples: list[tuple[float, float, float, float]] = []
         kin = robot.kinematics
-        last_e = list(ctrl.error_hat)
+        last_corr = ctrl.status.corrections
+        last_used = ctrl.status.frames_used
         calm_frames = 0
-        need_calm = 4 if ctrl.config.use_vision else 0
+        need_calm = cfg.calm_frames if ctrl.config.use_vision else 0
         measuring = False
         uv_sum = np.zeros(2)
         jp_sum = np.zeros(5)
         frames = 0
         cam_used: PinholeCamera | None = None
-        for k in range(max_ticks + 30 * cfg.measure_frames):
+        n_frames = cfg.measure_frames if frames_wanted is None else frames_wanted
+        for k in range(max_ticks + 30 * n_frames):
             jp = robot.measured_jp
             obs = mic.poll(robot.t_s)
             cmd = ctrl.step(dt, p_sp, jp, obs, tg)
@@ -239,10 +251,12 @@ class _World:
             if ctrl.status.mode is Mode.SAFE_HOLD:
                 break
             if obs is not None and not measuring:
-                e = ctrl.error_hat
-                step = max(abs(e[i] - last_e[i]) for i in range(3))
-                last_e = list(e)
-                calm_frames = calm_frames + 1 if step < cfg.converged_step_m else 0
+                n_corr, n_used = ctrl.status.corrections, ctrl.status.frames_used
+                if n_corr != last_corr:
+                    calm_frames = 0
+                elif n_used != last_used:
+                    calm_frames += 1  # a frame was used and asked for no new correction
+                last_corr, last_used = n_corr, n_used
             if not measuring:
                 done = (
                     not ctrl.status.ref_moving and robot.at_rest() and calm_frames >= need_calm
@@ -250,12 +264,17 @@ class _World:
                 if done:
                     measuring = True
                 continue
+            if not robot.at_rest():  # a late correction moved the joints: average afresh
+                uv_sum[:] = 0.0
+                jp_sum[:] = 0.0
+                frames = 0
+                continue
             if obs is not None and obs.ok:
                 uv_sum += obs.uv
                 jp_sum += ctrl.output_estimate(jp)
                 cam_used = obs.camera
                 frames += 1
-                if frames >= cfg.measure_frames:
+                if frames >= n_frames:
                     break
         faulted = ctrl.status.mode is Mode.SAFE_HOLD
         p_true = robot.true_tip()
@@ -298,8 +317,10 @@ def _registration_poses(
     cfg: ReachConfig, rng: np.random.Generator
 ) -> tuple[FloatArray, FloatArray]:
     """``registration_points`` non-coplanar workspace points and their rolls Theta (rad)."""
+    m = cfg.registration_margin_m
+    box = tuple((lo - m, hi + m) for lo, hi in cfg.workspace_m)
     while True:
-        p = _sample_box(cfg.workspace_m, cfg.registration_points, rng)
+        p = _sample_box(box, cfg.registration_points, rng)
         s = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
         if s[-1] > 0.1 * s[0]:  # well spread in all three directions
             break
@@ -313,7 +334,13 @@ def _loop_controller(
     bl = None
     if vision and cfg.backlash_compensation:
         bl = tuple(p.backlash for p in world.drive_params[:3])
-    loop = cfg.loop.model_copy(update={"use_vision": vision, "backlash_compensation": bl})
+    loop = cfg.loop.model_copy(
+        update={
+            "use_vision": vision,
+            "backlash_compensation": bl,
+            "unidirectional_approach": vision and cfg.backlash_compensation,
+        }
+    )
     ctrl = OmsrPositionController(model, world.limits(), loop, DepthTipMeasurement(T_cam_robot))
     ctrl.reset(world.robot.measured_jp)
     return ctrl
@@ -351,12 +378,18 @@ def run_reach(
     ctrl = OmsrPositionController(
         nominal_model,
         world.limits(),
-        cfg.loop.model_copy(update={"use_vision": False, "backlash_compensation": bl}),
+        cfg.loop.model_copy(
+            update={
+                "use_vision": False,
+                "backlash_compensation": bl,
+                "unidirectional_approach": cfg.backlash_compensation,
+            }
+        ),
     )
     ctrl.reset(world.robot.measured_jp)
     uv_list, q_list, p_list = [], [], []
     for i, (p, th) in enumerate(zip(reg_p, reg_theta, strict=True)):
-        outcome = world.run_point(ctrl, p, float(th))
+        outcome = world.run_point(ctrl, p, float(th), cfg.registration_frames)
         if outcome.uv is None:
             raise RuntimeError(f"registration pose {i}: the microscope saw no tip")
         jp = outcome.joints
@@ -384,7 +417,7 @@ def run_reach(
                 max(cfg.errors.shaft_offset_sigma_m, 1e-7),
                 max(cfg.errors.shaft_offset_sigma_m, 1e-7),
             ),
-            pixel_noise_px=max(cfg.pixel_noise_px / math.sqrt(cfg.measure_frames), 0.05),
+            pixel_noise_px=max(cfg.pixel_noise_px / math.sqrt(cfg.registration_frames), 0.02),
         )
         model_cl, T_cl = cal.model, cal.T_cam_robot
     targets = _sample_box(cfg.workspace_m, cfg.points, rng)

@@ -61,17 +61,17 @@ def default_drive_params() -> list[DriveParams]:
     return [
         DriveParams(
             name="dl_d", inertia=0.4, force_per_amp=60.0, current_limit_A=2.0, viscous=20.0,
-            coulomb=1.0, encoder_resolution=0.1e-6, velocity_limit=0.02, backlash=10e-6,
+            coulomb=0.02, encoder_resolution=0.1e-6, velocity_limit=0.02, backlash=10e-6,
             limits=(0.0, 0.025),
         ),
         DriveParams(
             name="Phi", inertia=2e-4, force_per_amp=0.3, current_limit_A=2.0, viscous=2e-3,
-            coulomb=2e-3, encoder_resolution=2 * math.pi / (4096 * 4 * 100), velocity_limit=1.0,
+            coulomb=2e-4, encoder_resolution=2 * math.pi / (4096 * 4 * 100), velocity_limit=1.0,
             backlash=0.35e-3, limits=(math.radians(-35.0), math.radians(35.0)),
         ),
         DriveParams(
             name="R", inertia=0.3, force_per_amp=60.0, current_limit_A=2.0, viscous=20.0,
-            coulomb=1.0, encoder_resolution=0.1e-6, velocity_limit=0.02, backlash=30e-6,
+            coulomb=0.02, encoder_resolution=0.1e-6, velocity_limit=0.02, backlash=30e-6,
             limits=(0.004, 0.020),
         ),
         DriveParams(
@@ -199,10 +199,11 @@ class JointDrives:
             if rest[i]:
                 continue
             r = self._res[i]
-            # position loop (P, in-position window of one count) -> speed setpoint
+            w = 2.0 * r
+            # position loop (P, in-position window of two counts) -> speed setpoint
             e = sp[i] - enc[i]
             vmax = self._vmax[i]
-            vsp = 0.0 if -r <= e <= r else self._kp[i] * e
+            vsp = 0.0 if -w <= e <= w else self._kp[i] * e
             if vsp > vmax:
                 vsp = vmax
             elif vsp < -vmax:
@@ -246,7 +247,7 @@ class JointDrives:
             # update is the identity, so the drive is skipped until a new setpoint arrives.
             if (
                 v == 0.0
-                and -r <= sp[i] - en <= r
+                and -w <= sp[i] - en <= w
                 and -1e-9 * vmax < ve < 1e-9 * vmax
                 and -1e-9 * imax < c - ic < 1e-9 * imax
                 and -fc <= self._kt[i] * ic <= fc

@@ -44,7 +44,7 @@ class MotionErrorModel(StrictModel):
     How they set the open-loop error of Sec. III-B is in ``docs/omsr.md``.
     """
 
-    link_length_sigma_m: float = Field(5e-6, ge=0.0, le=1e-3)
+    link_length_sigma_m: float = Field(3e-6, ge=0.0, le=1e-3)
     alpha_sigma_rad: float = Field(0.1e-3, ge=0.0, le=0.1)
     rod_zero_sigma_m: float = Field(2e-6, ge=0.0, le=1e-3)
     phi_zero_sigma_rad: float = Field(20e-6, ge=0.0, le=0.1)
