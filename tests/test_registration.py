@@ -308,3 +308,31 @@ def test_noisy_solve_reaches_the_same_minimum_as_opencv_epnp_lm(name: str) -> No
         # and our cost is not higher than OpenCV's (ours is the minimum, to 1e-6 relative)
         cost_cv = float((reg._residuals(T_cv, p, uv, cam.K) ** 2).sum())
         assert float((ours.residuals_px**2).sum()) <= cost_cv * (1 + 1e-6)
+
+
+def test_epnp_building_blocks_against_direct_solves() -> None:
+    from vitreo.estimation import epnp
+
+    _, cam, _, p, uv, _ = _data("paper", 15, 0.5, 30)
+    ctrl, alpha = epnp._control_frame(p)
+    # the analytic barycentric weights equal a direct 3x3 solve, and reproduce the points
+    np.testing.assert_allclose(alpha, epnp.barycentric(p, ctrl), atol=1e-9)
+    np.testing.assert_allclose(alpha @ ctrl, p, atol=1e-15)
+    # the batched, padded beta approximations equal three separate least-squares solves
+    xy_n = uv @ cam.K_inv[:2, :2].T + cam.K_inv[:2, 2]
+    kernel = epnp._kernel(alpha, xy_n)
+    L = epnp._l_6x10(kernel)
+    rho = ((ctrl[epnp._PA] - ctrl[epnp._PB]) ** 2).sum(axis=1)
+    betas = epnp._approx_betas(L, rho)
+    b1 = np.linalg.lstsq(L[:, [0, 1, 3, 6]], rho, rcond=None)[0]
+    s1 = np.sqrt(abs(b1[0]))
+    np.testing.assert_allclose(abs(betas[0]), np.abs([s1, *(b1[1:] / s1)]), rtol=1e-5)
+    b3 = np.linalg.lstsq(L[:, [0, 1, 2, 3, 4]], rho, rcond=None)[0]
+    assert abs(betas[2, 0]) == pytest.approx(np.sqrt(abs(b3[0])), rel=1e-5)
+    # the distance constraints hold after Gauss-Newton (noise-free kernel: exactly)
+    _, cam0, _, p0, uv0, _ = _data("paper", 15, 0.0, 30)
+    ctrl0, alpha0 = epnp._control_frame(p0)
+    L0 = epnp._l_6x10(epnp._kernel(alpha0, uv0 @ cam0.K_inv[:2, :2].T + cam0.K_inv[:2, 2]))
+    rho0 = ((ctrl0[epnp._PA] - ctrl0[epnp._PB]) ** 2).sum(axis=1)
+    b = epnp._gauss_newton_betas(L0, rho0, epnp._approx_betas(L0, rho0))
+    assert np.abs(epnp._b10(b) @ L0.T - rho0).max(axis=1).min() < 1e-12 * rho0.max()

@@ -37,17 +37,40 @@ _PA = np.array([a for a, _ in _PAIRS])
 _PB = np.array([b for _, b in _PAIRS])
 #: Columns of L (order B11 B12 B22 B13 B23 B33 B14 B24 B34 B44) used by each approximation.
 _APPROX_COLUMNS = {1: [0, 1, 3, 6], 2: [0, 1, 2], 3: [0, 1, 2, 3, 4]}
-_APPROX_INDEX = [(np.array(c), np.ix_(c, c), np.eye(len(c))) for c in _APPROX_COLUMNS.values()]
+
+
+def _padded_systems() -> tuple[NDArray[np.int_], NDArray[np.int_], FloatArray, NDArray[np.int_]]:
+    """Index arrays that gather the three approximations' normal equations into one (3, 5, 5).
+
+    They index a 12 x 12 matrix ``P`` holding ``L^T L`` in ``[:10, :10]``, a 1 at ``[10, 10]``
+    and a 0 at ``[11, 11]``: a system with m < 5 unknowns is padded with identity rows and
+    columns, so one batched solve gives all three solutions (the padding unknowns are 0).
+    Returns row index (3, 5, 5), column index (3, 5, 5), mask of the real diagonal (3, 5, 5)
+    and the right-hand-side index (3, 5) into ``[L^T rho, 0]``.
+    """
+    rows = np.full((3, 5, 5), 11)
+    cols = np.full((3, 5, 5), 11)
+    real = np.zeros((3, 5, 5))
+    rhs = np.full((3, 5), 10)
+    for s, c in enumerate(_APPROX_COLUMNS.values()):
+        m = len(c)
+        for i in range(5):
+            rows[s, i, i] = cols[s, i, i] = 10  # padding diagonal -> 1
+        for i in range(m):
+            rhs[s, i] = c[i]
+            real[s, i, i] = 1.0
+            for j in range(m):
+                rows[s, i, j], cols[s, i, j] = c[i], c[j]
+    return rows, cols, real, rhs
+
+
+_PAD_I, _PAD_J, _PAD_REAL, _PAD_RHS = _padded_systems()
 _RIDGE4 = 1e-18 * np.eye(4)
 
 
 def control_points(p_world: FloatArray) -> FloatArray:
     """(4, 3) control points: centroid, then centroid + sqrt(eigenvalue / N) * principal axis."""
-    c0 = p_world.sum(axis=0) * (1.0 / len(p_world))
-    d = p_world - c0
-    evals, evecs = np.linalg.eigh(d.T @ d)
-    k = np.sqrt(np.maximum(evals, 0.0) / len(p_world))
-    return np.vstack([c0, c0 + (k * evecs).T[::-1]])  # largest axis first, as OpenCV
+    return _control_frame(p_world)[0]
 
 
 def barycentric(p_world: FloatArray, ctrl: FloatArray) -> FloatArray:
@@ -55,6 +78,27 @@ def barycentric(p_world: FloatArray, ctrl: FloatArray) -> FloatArray:
     C = (ctrl[1:] - ctrl[0]).T  # (3, 3), columns c_i - c_0
     a123 = np.linalg.solve(C, (p_world - ctrl[0]).T).T
     return np.column_stack([1.0 - a123.sum(axis=1), a123])
+
+
+def _control_frame(p_world: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Control points (4, 3) and barycentric weights (N, 4), largest principal axis first.
+
+    The axes ``c_j - c_0 = k_j e_j`` are orthogonal, so the barycentric weights need no solve:
+    ``alpha_j = e_j . (p - c_0) / k_j`` (equal to :func:`barycentric`, tested).
+    """
+    n = len(p_world)
+    c0 = p_world.sum(axis=0) * (1.0 / n)
+    d = p_world - c0
+    evals, evecs = np.linalg.eigh(d.T @ d)  # ascending
+    E = evecs[:, ::-1]
+    k = np.sqrt(np.maximum(evals[::-1], 1e-300) / n)
+    ctrl = np.empty((4, 3))
+    ctrl[0] = c0
+    ctrl[1:] = c0 + (E * k).T
+    alpha = np.empty((n, 4))
+    alpha[:, 1:] = (d @ E) / k
+    alpha[:, 0] = 1.0 - alpha[:, 1:].sum(axis=1)
+    return ctrl, alpha
 
 
 def _kernel(alpha: FloatArray, xy_n: FloatArray) -> FloatArray:
@@ -89,13 +133,14 @@ def _approx_betas(L: FloatArray, rho: FloatArray) -> FloatArray:
     Each solves ``L[:, cols] b = rho`` in least squares (normal equations with a tiny ridge) for
     the products of the weights, then reads the weights off those products as OpenCV does.
     """
-    LtL = L.T @ L
-    Ltr = L.T @ rho
-    ridge = 1e-14 * float(np.trace(LtL))
-    sol = []
-    for cols, rows_cols, eye in _APPROX_INDEX:
-        A = LtL[rows_cols] + ridge * eye
-        sol.append(np.linalg.solve(A, Ltr[cols]).tolist())
+    P = np.zeros((12, 12))
+    P[:10, :10] = L.T @ L
+    P[10, 10] = 1.0
+    q = np.zeros(11)
+    q[:10] = L.T @ rho
+    A = P[_PAD_I, _PAD_J]  # (3, 5, 5): the three normal-equation systems, identity-padded
+    A += (1e-14 * float(np.trace(P[:10, :10]))) * _PAD_REAL
+    sol = np.linalg.solve(A, q[_PAD_RHS][..., None])[..., 0].tolist()
     out = np.zeros((3, 4))
     # dim 1: [B11, B12, B13, B14]
     b = sol[0]
@@ -146,7 +191,10 @@ def _gauss_newton_betas(
         A = (b @ G).reshape(C, 6, 4)
         e = rho - _b10(b) @ L.T  # (C, 6)
         At = A.transpose(0, 2, 1)
-        b = b + np.linalg.solve(At @ A + ridge, At @ e[..., None])[..., 0]
+        step = np.linalg.solve(At @ A + ridge, At @ e[..., None])[..., 0]
+        b = b + step
+        if np.abs(step).max() <= 1e-8 * np.abs(b).max():
+            break
     return b
 
 
@@ -172,8 +220,7 @@ def solve_epnp(p_world: FloatArray, uv: FloatArray, camera: PinholeCamera) -> Fl
     """
     Ki = camera.K_inv
     xy_n = uv @ Ki[:2, :2].T + Ki[:2, 2]
-    ctrl = control_points(p_world)
-    alpha = barycentric(p_world, ctrl)
+    ctrl, alpha = _control_frame(p_world)
     kernel = _kernel(alpha, xy_n)
     L = _l_6x10(kernel)
     rho = ((ctrl[_PA] - ctrl[_PB]) ** 2).sum(axis=1)

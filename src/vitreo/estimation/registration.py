@@ -460,7 +460,11 @@ def observability(
     Js = (J @ A).reshape(-1, 6)
     if weights is not None:
         Js = Js * np.repeat(np.sqrt(weights), 2)[:, None]
-    _, s, Vt = np.linalg.svd(Js, full_matrices=False)
+    # singular values / right singular vectors of Js from the 6 x 6 Gram matrix (cheaper than an
+    # SVD of the 2N x 6 Jacobian; accurate for condition numbers far beyond those reported here)
+    evals, evecs = np.linalg.eigh(Js.T @ Js)
+    s = np.sqrt(np.maximum(evals[::-1], 0.0))
+    Vt = evecs[:, ::-1].T
     cond = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
     weak = tuple(
         WeakDirection(Vt[i].copy(), float(s[i] / s[0]), _describe(Vt[i]))
