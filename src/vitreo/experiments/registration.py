@@ -280,29 +280,43 @@ def median_figures(
 
 
 def _plot(result: Result, path: Path) -> None:
+    """Back-projection error CDF per method (log x) and per-point residuals (outliers marked)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    styles = {
+        "ours": ("-", "o", 6),
+        "opencv": ("--", "x", 7),
+        "ours_plain": ("-", "s", 5),
+        "opencv_plain": (":", "+", 8),
+    }
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     ax = axes[0]
     for name, m in result.methods.items():
+        line, _, _ = styles.get(name, ("-", "o", 5))
         errors = np.sort(m.backprojection_errors_um)
-        ax.plot(errors, np.linspace(0, 1, len(errors)), label=name)
+        ax.plot(errors, np.linspace(0, 1, len(errors)), line, label=name)
+    ax.set_xscale("log")
     ax.set_xlabel("back-projection error of held-out points (um)")
     ax.set_ylabel("fraction of points")
     ax.set_title(f"{result.scene.name} scene, {result.config.points} points")
     ax.legend()
     ax = axes[1]
     idx = np.arange(len(result.p_robot))
+    for i in np.flatnonzero(result.outlier_mask):
+        ax.axvspan(i - 0.4, i + 0.4, color="0.85", zorder=0)
     for name, m in result.methods.items():
-        ax.plot(idx, m.residuals_px, "o", ms=4, label=name, alpha=0.7)
-    ax.set_xlabel("registration point")
+        _, marker, size = styles.get(name, ("-", "o", 5))
+        filled = marker in ("o", "s")
+        ax.plot(idx, m.residuals_px, marker, ms=size, label=name, alpha=0.8,
+                mfc="none" if filled else None)  # fmt: skip
+    ax.set_xlabel("registration point (grey: gross outlier)")
     ax.set_ylabel("reprojection residual (px)")
     ax.set_yscale("log")
     ax.set_title("per-point residuals")
-    ax.legend()
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -330,7 +344,8 @@ def demo_section(out_dir: Path, rng: np.random.Generator, console: Console) -> S
         figures_table(
             f"paper scene, {n} points, 0.5 px noise, 10 % gross outliers: median of {seeds} seeds",
             median_figures(clean.model_copy(update={"outliers": 0.1}), seeds, rng),
-            caption="ours = Cauchy IRLS after a consensus EPnP start; ours_plain = l2 LM",
+            caption="ours = consensus EPnP start, Cauchy IRLS, least-squares polish on the "
+            "inliers; ours_plain = l2 LM on all points",
         )
     )
     far = clean.model_copy(update={"scene": "far"})
@@ -366,6 +381,6 @@ def demo_section(out_dir: Path, rng: np.random.Generator, console: Console) -> S
         ),
         tables=tables,
         figures=[fig_path],
-        command="vitreo calibrate --scene paper --points 20 --noise-px 0.5 --outliers 0.1 "
-        "--seed 0 --json registration.json",
+        command="vitreo demo --only registration; one trial: vitreo calibrate --scene paper "
+        "--points 20 --noise-px 0.5 --outliers 0.1 --seed 0 --json registration.json",
     )
