@@ -275,6 +275,10 @@ def test_error_cases() -> None:
         register_camera_to_robot(p, uv, cam, loss="huber", loss_scale_px=0.0)
     with pytest.raises(ValueError, match="point_prior_m must be positive"):
         register_camera_to_robot(p, uv, cam, refine_points=True, point_prior_m=-1.0)
+    with pytest.raises(ValueError, match="inlier_threshold_px must be positive"):
+        register_camera_to_robot(p, uv, cam, loss="cauchy", inlier_threshold_px=float("nan"))
+    with pytest.raises(ValueError, match="max_iterations must be >= 1"):
+        register_camera_to_robot(p, uv, cam, max_iterations=0)
 
 
 def test_points_that_no_pose_puts_in_front_are_an_error() -> None:

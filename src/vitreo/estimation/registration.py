@@ -8,8 +8,9 @@ kinematics) and their pixels ``uv`` in the microscope image, estimate ``T_cam_ro
    with most points within ``inlier_threshold_px``, then EPnP on those), because an EPnP over all
    points is pulled far off by gross outliers and IRLS needs a start inside the basin.
 2. **Levenberg-Marquardt on se(3)** (eq. 17-22): residual ``r_i = project(T p_i) - uv_i`` (px),
-   the analytic left-perturbation Jacobian ``d r_i / d xi`` (:meth:`PinholeCamera.jacobian_pose`,
-   eq. 22 with its misprints fixed; the paper's error ``e = uv - project`` is its negative), update
+   the analytic left-perturbation Jacobian ``d r_i / d xi`` (eq. 22 with its misprints fixed, the
+   matrix of :meth:`PinholeCamera.jacobian_pose`, written out in :func:`pose_jacobian` for speed;
+   the paper's error ``e = uv - project`` is its negative), update
    ``T <- exp(delta_xi^) T`` with ``xi = [rho, phi]``, Marquardt damping ``lambda diag(H)``.
 3. **Robust loss** by iteratively re-weighted least squares on the per-point residual norm ``s``:
    Huber (weight ``min(1, k / s)``) or Cauchy (weight ``1 / (1 + s^2 / k^2)``), ``k =
@@ -295,6 +296,9 @@ def _lm_pose(
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007
+        if cost <= 1e-30:  # exact data: nothing left to fit (px^2)
+            converged = True
+            break
         w = robust_weights(norms, loss, scale_px)
         J = pose_jacobian(camera.K, p @ T[:3, :3].T + T[:3, 3])  # (N, 2, 6)
         Jw = J * w[:, None, None]
@@ -541,6 +545,7 @@ def register_camera_to_robot(
         ("point_prior_m", point_prior_m),
         ("pixel_noise_px", pixel_noise_px),
         ("tolerance", tolerance),
+        ("inlier_threshold_px", 1.0 if inlier_threshold_px is None else inlier_threshold_px),
     ):
         if not (value > 0 and math.isfinite(value)):
             raise ValueError(f"{name} must be positive and finite, got {value}")
@@ -548,6 +553,8 @@ def register_camera_to_robot(
         raise ValueError(f"loss must be 'l2', 'huber' or 'cauchy', got {loss!r}")
     if max_iterations < 1:
         raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+    if max_hypotheses < 1:
+        raise ValueError(f"max_hypotheses must be >= 1, got {max_hypotheses}")
     threshold = 3.0 * loss_scale_px if inlier_threshold_px is None else inlier_threshold_px
     if loss == "l2":
         T0 = solve_epnp(p, q, camera)
