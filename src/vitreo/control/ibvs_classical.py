@@ -100,6 +100,7 @@ class ClassicalIBVS:
         feature_scale: (14,) positive scale of each feature; errors and ``L`` are divided by it
             (feature normalisation, so that no feature dominates the least-squares solution).
             Default: ones.
+        first_node: the node targeted after ``reset()`` (the one the needle starts near).
     """
 
     def __init__(
@@ -108,6 +109,7 @@ class ClassicalIBVS:
         targets: ArrayLike,
         interaction_matrices: ArrayLike,
         feature_scale: ArrayLike | None = None,
+        first_node: int = 0,
     ) -> None:
         self.config = config
         self.targets = np.asarray(targets, dtype=float)
@@ -124,11 +126,14 @@ class ClassicalIBVS:
         if scale.shape != (n,) or not np.all(scale > 0) or not np.all(np.isfinite(scale)):
             raise ValueError(f"feature_scale must be ({n},) positive finite values")
         self.feature_scale = scale
+        if not 0 <= first_node < len(self.targets):
+            raise ValueError(f"first_node must be in [0, {len(self.targets)}), got {first_node}")
+        self.first_node = first_node
         self._L_pinv = np.linalg.pinv(L / scale[None, :, None])
         self.reset()
 
     def reset(self) -> None:
-        self.node = 0
+        self.node = self.first_node
         self.time_s = 0.0
         self.held_steps = 0
         self.last_error = np.full(self.targets.shape[1], np.nan)

@@ -54,6 +54,7 @@ class NavigationContext:
         node_targets: (M, 14) desired features at the path nodes (run's feature source).
         dense_targets: (K, 14) analytic desired features along the dense path.
         rng: for controllers that need randomness.
+        start_node: the node the needle starts near (the first target).
     """
 
     env: InjectionEnv
@@ -61,6 +62,7 @@ class NavigationContext:
     node_targets: FloatArray
     dense_targets: FloatArray
     rng: np.random.Generator
+    start_node: int = 0
 
 
 ControllerFactory = Callable[[NavigationContext], NavigationController]
@@ -75,7 +77,11 @@ def make_classical(context: NavigationContext) -> ClassicalIBVS:
 
     L = np.stack([numerical_interaction_matrix(model, T) for T in context.path.nodes])
     return ClassicalIBVS(
-        ClassicalIBVSConfig(), context.node_targets, L, feature_scale(context.dense_targets)
+        ClassicalIBVSConfig(),
+        context.node_targets,
+        L,
+        feature_scale(context.dense_targets),
+        first_node=context.start_node,
     )
 
 
@@ -94,6 +100,7 @@ class NavigationConfig(StrictModel):
     env: InjectionEnvConfig = InjectionEnvConfig()
     steps: int = Field(400, ge=1, le=20000)
     balance_window: int = Field(50, ge=2)
+    start_node: int = Field(0, ge=0, description="start near this node of the path (0: start)")
 
 
 @dataclass
@@ -134,8 +141,13 @@ def run_navigation(
         if not np.all(np.isfinite(node_targets)):
             raise ValueError("target features invalid at some path node (iris not visible)")
         dense_targets, _ = analytic_features_batch(env.scene, path0.dense, np.zeros(3))
-        env.reset(rng, schedule=tuple(schedule))
-        ctx = NavigationContext(env, path0, node_targets, dense_targets, rng)
+        if config.start_node >= len(path0.nodes):
+            raise ValueError(
+                f"start_node = {config.start_node} but the path has {len(path0.nodes)} nodes"
+            )
+        T_start = path0.nodes[config.start_node] @ _random_start_offset(env, rng)
+        env.reset(rng, T_start, schedule=tuple(schedule))
+        ctx = NavigationContext(env, path0, node_targets, dense_targets, rng, config.start_node)
         ctrl = CONTROLLERS[controller](ctx)
         ctrl.reset()
         dt = env.config.control_period_s
@@ -172,6 +184,13 @@ def run_navigation(
         )
     finally:
         env.close()
+
+
+def _random_start_offset(env: InjectionEnv, rng: np.random.Generator) -> FloatArray:
+    from vitreo.sim.injection_env import random_displacement
+
+    c = env.config
+    return random_displacement(rng, c.start_position_noise_m, c.start_rotation_noise_rad)
 
 
 def _emit_frames(

@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import Field
 
 from vitreo.config import StrictModel
-from vitreo.geometry.se3 import inverse, is_rotation, rotation_angle
+from vitreo.geometry.se3 import inverse, is_rotation, make_transform, rotation_angle, so3_exp
 from vitreo.kinematics.panda import forward_kinematics, solve_ik
 from vitreo.sensing.eye_geometry import (
     EyeSceneConfig,
@@ -168,7 +168,7 @@ class InjectionEnv:
         self.log = StepLog()
         if T_world_tip_start is None:
             T_start = self.reference_path(np.zeros(3)).start
-            T_world_tip_start = T_start @ _random_displacement(
+            T_world_tip_start = T_start @ random_displacement(
                 rng, self.config.start_position_noise_m, self.config.start_rotation_noise_rad
             )
         T_target = np.asarray(T_world_tip_start, dtype=float)
@@ -327,11 +327,9 @@ class InjectionEnv:
             self._renderer = None
 
 
-def _random_displacement(rng: np.random.Generator, pos_m: float, rot_rad: float) -> FloatArray:
+def random_displacement(rng: np.random.Generator, pos_m: float, rot_rad: float) -> FloatArray:
     """A random rigid displacement: uniform translation in a ball of ``pos_m`` and rotation about
     a uniform random axis by an angle uniform in [0, ``rot_rad``]."""
-    from vitreo.geometry.se3 import make_transform, so3_exp
-
     d = rng.normal(size=3)
     d *= pos_m * rng.uniform() ** (1 / 3) / np.linalg.norm(d)
     axis = rng.normal(size=3)

@@ -1,0 +1,124 @@
+"""The injection environment: bounded, reported steps; IK failures reported; the eye servo
+against the closed-form critically damped response; the abort and retraction."""
+
+import math
+
+import numpy as np
+import pytest
+
+from vitreo.geometry.se3 import se3_exp
+from vitreo.sensing.iris import analytic_features
+from vitreo.sim.injection_env import EyeRotationEvent, InjectionEnv, InjectionEnvConfig
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = InjectionEnv(InjectionEnvConfig(features="analytic"))
+    yield e
+    e.close()
+
+
+def test_reset_puts_the_needle_in_the_start_region(env):
+    env.reset(np.random.default_rng(0))
+    start = env.reference_path(np.zeros(3)).start
+    d = np.linalg.norm(env.T_world_tip[:3, 3] - start[:3, 3])
+    assert 0.0 < d <= env.config.start_position_noise_m + 1e-9
+    fv = env.features()
+    assert fv.valid
+    np.testing.assert_allclose(
+        fv.values, analytic_features(env.scene, env.T_world_tip, env.eye_rotation).values
+    )
+
+
+def test_apply_moves_exactly_and_rejects_bad_or_oversized_steps(env):
+    env.reset(np.random.default_rng(1))
+    T0 = env.T_world_tip.copy()
+    D = se3_exp(np.array([0.001, -0.0005, 0.0008, 0.01, -0.02, 0.005]))
+    res = env.apply(D)
+    assert res.moved and not res.reason
+    np.testing.assert_allclose(env.T_world_tip, T0 @ D, atol=1e-5)
+    T1 = env.T_world_tip.copy()
+    for bad, text in [
+        (se3_exp(np.array([0.01, 0, 0, 0, 0, 0])), "max_step_translation_m"),
+        (se3_exp(np.array([0, 0, 0, 0.2, 0, 0])), "max_step_rotation_rad"),
+        (np.full((4, 4), np.nan), "finite"),
+        (np.diag([2.0, 1.0, 1.0, 1.0]), "rigid"),
+    ]:
+        res = env.apply(bad)
+        assert not res.moved and text in res.reason
+        np.testing.assert_array_equal(env.T_world_tip, T1)
+
+
+def test_unreachable_step_is_reported_not_clipped():
+    cfg = InjectionEnvConfig(features="analytic", max_step_translation_m=0.05)
+    e = InjectionEnv(cfg)
+    e.reset(np.random.default_rng(0))
+    T0 = e.T_world_tip.copy()
+    D = np.eye(4)
+    D[:3, 3] = [0.0, 0.0, -0.05]
+    moved = 0
+    for _ in range(30):  # pull the needle back until the arm runs out of reach or limits
+        res = e.apply(D)
+        if not res.moved:
+            assert res.reason.startswith("IK:")
+            break
+        moved += 1
+    assert not res.moved, "the arm never reported the end of its reach"
+    assert moved > 0
+    np.testing.assert_array_equal(e.T_world_tip, e.log.T_world_tip[-1])
+    assert np.linalg.norm(e.T_world_tip[:3, 3] - T0[:3, 3]) > 0.05
+
+
+def test_eye_servo_follows_the_critically_damped_closed_form(env):
+    target = math.radians(3.0)
+    env.reset(np.random.default_rng(0), schedule=[EyeRotationEvent(0, (target, -target, 0.0))])
+    omega = 2 * math.pi * env.scene.servo.natural_frequency_hz
+    dt = env.config.control_period_s
+    angles = []
+    for _ in range(30):
+        env.apply(np.eye(4))
+        angles.append(env.eye_rotation[0])
+    t = dt * np.arange(1, 31)
+    expected = target * (1 - (1 + omega * t) * np.exp(-omega * t))
+    np.testing.assert_allclose(angles, expected, atol=0.02 * target)
+    assert max(angles) <= target * (1 + 1e-3)  # no overshoot
+    # The Y hinge carries only the eyeball (the X hinge also a 1 % gimbal): nearly mirrored.
+    assert env.eye_rotation[1] == pytest.approx(-angles[-1], rel=1e-3)
+    assert not env.aborted
+
+
+def test_rotation_of_5_deg_does_not_abort_but_beyond_5_deg_aborts_and_retracts(env):
+    env.reset(np.random.default_rng(0), schedule=[EyeRotationEvent.parse("0:5,5,0")])
+    for _ in range(60):
+        env.apply(np.eye(4))
+    assert not env.aborted
+    assert np.degrees(env.eye_rotation[:2]) == pytest.approx([5.0, 5.0], abs=0.01)
+
+    env.reset(np.random.default_rng(0), schedule=[EyeRotationEvent.parse("3:6,0,0")])
+    before = None
+    for k in range(40):
+        T_prev = env.T_world_tip.copy()
+        res = env.apply(np.eye(4))
+        if res.aborted:
+            before = T_prev
+            break
+    assert env.aborted and k > 3
+    assert "beyond" in env.abort_reason
+    assert abs(math.degrees(env.eye_rotation[0])) > 5.0
+    # Retracted 30 mm straight back along the needle axis.
+    back = before[:3, 3] - env.T_world_tip[:3, 3]
+    assert np.linalg.norm(back) == pytest.approx(env.config.retract_m, abs=1e-5)
+    np.testing.assert_allclose(back / np.linalg.norm(back), before[:3, 2], atol=1e-5)
+    res = env.apply(se3_exp(np.array([0.001, 0, 0, 0, 0, 0])))
+    assert not res.moved and "aborted" in res.reason
+
+
+def test_schedule_parsing_and_z_rotation_refused(env):
+    ev = EyeRotationEvent.parse("200:5,5,0")
+    assert ev.step == 200
+    np.testing.assert_allclose(ev.angles_rad, np.radians([5, 5, 0]))
+    for bad in ["200", "a:1,2,3", "10:1,2", "-1:1,1,0"]:
+        with pytest.raises(ValueError, match="STEP:RX,RY,RZ"):
+            EyeRotationEvent.parse(bad)
+    with pytest.raises(ValueError, match="X and Y only"):
+        env.reset(np.random.default_rng(0), schedule=[EyeRotationEvent.parse("5:0,0,2")])

@@ -1,0 +1,81 @@
+"""The whole navigation: the classical servo reaches the site with the eye rotating (5, 5, 0) deg
+at step 200 (analytic features, through the CLI), and with rendered features near the site."""
+
+import json
+
+import numpy as np
+from typer.testing import CliRunner
+
+from vitreo.cli import app
+from vitreo.experiments.injection import (
+    CONTROLLERS,
+    NavigationConfig,
+    feature_source_config,
+    run_navigation,
+)
+from vitreo.sim.injection_env import EyeRotationEvent
+
+KEYS = {
+    "final_translation_error_mm",
+    "final_rotation_error_rad",
+    "site_to_iris_edge_mm",
+    "site_angle_rad",
+    "rise_steps",
+    "overshoot",
+    "balance_std",
+    "collisions",
+    "aborted",
+}
+
+
+def test_cli_runs_the_whole_navigation_with_the_eye_rotating(tmp_path):
+    out = tmp_path / "run.json"
+    res = CliRunner().invoke(
+        app,
+        [
+            "ibvs", "run", "--controller", "classical", "--rotate-eye", "200:5,5,0",
+            "--seed", "3", "--features", "analytic", "--steps", "300",
+            "--json", str(out), "--plot", str(tmp_path / "plots"),
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    figures = json.loads(out.read_text())
+    assert set(figures) >= KEYS
+    assert figures["final_translation_error_mm"] <= 0.5
+    assert figures["final_rotation_error_rad"] < 0.01
+    assert 3.5 <= figures["site_to_iris_edge_mm"] <= 4.0
+    assert figures["collisions"] == 0 and figures["aborted"] is False
+    assert figures["rise_steps"] > 0
+    assert (tmp_path / "plots" / "feature_errors.png").stat().st_size > 1000
+    assert (tmp_path / "plots" / "paths_3d.png").stat().st_size > 1000
+
+
+def test_cli_rejects_bad_arguments():
+    runner = CliRunner()
+    res = runner.invoke(app, ["ibvs", "run", "--rotate-eye", "200:5", "--features", "analytic"])
+    assert res.exit_code == 2 and "STEP:RX,RY,RZ" in res.output
+    res = runner.invoke(app, ["ibvs", "run", "--controller", "nope"])
+    assert res.exit_code == 2 and "unknown controller" in res.output
+    assert "classical" in CONTROLLERS
+
+
+def test_rendered_servo_reaches_the_rotated_site_from_near_the_end_of_the_path():
+    cfg = feature_source_config(NavigationConfig(start_node=6), "rendered", steps=45)
+    res = run_navigation(
+        cfg, "classical", np.random.default_rng(0), [EyeRotationEvent.parse("5:5,5,0")]
+    )
+    m = res.measures
+    np.testing.assert_allclose(np.degrees(res.history.eye_rotation[-1][:2]), [5.0, 5.0], atol=0.05)
+    assert m["final_translation_error_mm"] <= 0.5
+    assert m["collisions"] == 0 and not m["aborted"]
+    assert np.all(np.isfinite(res.history.features))  # every frame gave valid features
+
+
+def test_abort_beyond_5_deg_during_navigation():
+    cfg = feature_source_config(NavigationConfig(start_node=4), "analytic", steps=60)
+    res = run_navigation(
+        cfg, "classical", np.random.default_rng(0), [EyeRotationEvent.parse("10:6,0,0")]
+    )
+    assert res.measures["aborted"] is True
+    assert "beyond" in res.abort_reason
+    assert res.rejected_steps > 0
