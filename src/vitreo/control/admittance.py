@@ -86,7 +86,7 @@ class AdmittanceConfig(StrictModel):
     max_contact_approach_speed_m_per_s: float = Field(
         5e-4, gt=0.0, description="setpoint speed into the tissue above approach_limit_force"
     )
-    approach_limit_force_N: float = Field(0.01, gt=0.0)
+    approach_limit_force_N: float = Field(0.02, gt=0.0)
     workspace_min_m: tuple[float, float, float] = (-0.03, -0.03, -0.03)
     workspace_max_m: tuple[float, float, float] = (0.03, 0.03, 0.03)
 

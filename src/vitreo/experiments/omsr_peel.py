@@ -34,8 +34,10 @@ from pydantic import Field
 
 from vitreo.config import StrictModel, load_packaged_model, load_toml_model
 from vitreo.control.admittance import AdmittanceConfig, AdmittanceController, Mode
+from vitreo.control.omsr_position import OmsrPositionController, PositionLoopConfig
 from vitreo.control.teleop import TeleopConfig, TeleopMapping
 from vitreo.kinematics.omsr import OmsrGeometry, OmsrKinematics
+from vitreo.kinematics.omsr_model import OmsrModel
 from vitreo.sensing.force import (
     ButterworthLowPass,
     FBGSpec,
@@ -76,6 +78,8 @@ class PeelConfig(StrictModel):
     operator: OperatorConfig = OperatorConfig()
     haptic: HapticDeviceConfig = HapticDeviceConfig()
     motion_error: MotionErrorModel = MotionErrorModel()
+    position_loop: PositionLoopConfig = PositionLoopConfig(use_vision=False)
+    backlash_compensation: bool = True
 
 
 def load_peel_config(path: Path | None = None) -> PeelConfig:
@@ -117,9 +121,7 @@ def trial_rng(seed: int, trial: int) -> np.random.Generator:
     return np.random.default_rng([seed, trial])
 
 
-def run_trial(
-    config: PeelConfig, rng: np.random.Generator, compliance: bool = True
-) -> TrialRecord:
+def run_trial(config: PeelConfig, rng: np.random.Generator, compliance: bool = True) -> TrialRecord:
     """Simulate one peel + insertion trial; ``compliance=False`` is the position loop alone."""
     dt = 1.0 / config.control_rate_hz
     rng_tissue, rng_path, rng_robot, rng_sensor = rng.spawn(4)
@@ -134,6 +136,13 @@ def run_trial(
     errors = PlantErrors.draw(OmsrGeometry(), config.motion_error, drives, rng_robot)
     q0 = [*kin.inverse_actuated(p_start).tolist(), 0.0, 0.0]
     robot = OmsrRobot(errors, q0, drives, dt)
+    bl = tuple(d.backlash for d in drives[:3]) if config.backlash_compensation else None
+    position = OmsrPositionController(
+        OmsrModel(kin),
+        robot.joint_limits(),
+        config.position_loop.model_copy(update={"use_vision": False, "backlash_compensation": bl}),
+    )
+    position.reset(robot.measured_jp)
     if config.sensor == "mini40":
         T_robot_sensor = np.diag([1.0, -1.0, -1.0, 1.0])  # sensor z up = robot -z (depth is +z)
         sensor: Mini40Sensor | FBGToolSensor = Mini40Sensor(
@@ -156,8 +165,6 @@ def run_trial(
     push_mask = path.push_mask.tolist()
     rec: list[tuple] = []
     faults: list[str] = []
-    inverse3 = kin.inverse3
-    rod_from_psi = kin.rod_from_psi
     fx = fy = fz = 0.0
     for k in range(1, n + 1):
         t = k * dt
@@ -172,8 +179,7 @@ def run_trial(
         if cmd.fault and (not faults or faults[-1] != cmd.fault):
             faults.append(cmd.fault)
         sp = cmd.p_setpoint
-        psi, phi, r = inverse3(sp[0], sp[1], sp[2])
-        robot.servo_jp((rod_from_psi(psi), phi, r, 0.0, jaw))
+        robot.servo_jp(position.step(dt, sp, robot.measured_jp, None, (0.0, jaw)))
         robot.step()
         ts = robot.true_tool_state()
         tip = ts.p_tip
@@ -281,7 +287,9 @@ def summarise(records: list[TrialRecord], config: PeelConfig) -> dict[str, objec
     ac = config.admittance
     dt = 1.0 / config.control_rate_hz
     per = [trial_summary(r, config) for r in records]
-    f = np.concatenate([r.force_meas_N[r.peel & (r.force_meas_N > ac.contact_on_N)] for r in records])
+    f = np.concatenate(
+        [r.force_meas_N[r.peel & (r.force_meas_N > ac.contact_on_N)] for r in records]
+    )
     err = np.concatenate(
         [np.linalg.norm(r.p_tip_m - r.p_ref_m, axis=1)[r.connected] for r in records]
     )

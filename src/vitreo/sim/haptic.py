@@ -143,14 +143,18 @@ class SimHapticDevice:
         return HapticReading(x[0], x[1], x[2], v[0], v[1], v[2], self._c, self._g, self.t_s)
 
 
-def tremor(t_s: FloatArray, rng: np.random.Generator, amplitude_m: float, freq_hz: float) -> FloatArray:
+def tremor(
+    t_s: FloatArray, rng: np.random.Generator, amplitude_m: float, freq_hz: float
+) -> FloatArray:
     """(n, 3) physiological tremor: per axis 3 sinusoids at freq_hz * U(0.8, 1.2) with random
     phases, scaled so the peak-to-centre amplitude of each axis is about ``amplitude_m``."""
     out = np.zeros((t_s.size, 3))
     for ax in range(3):
         for _ in range(3):
             f = freq_hz * rng.uniform(0.8, 1.2)
-            out[:, ax] += rng.uniform(0.5, 1.0) * np.sin(2 * np.pi * f * t_s + rng.uniform(0, 2 * np.pi))
+            out[:, ax] += rng.uniform(0.5, 1.0) * np.sin(
+                2 * np.pi * f * t_s + rng.uniform(0, 2 * np.pi)
+            )
         peak = np.max(np.abs(out[:, ax]))
         if peak > 0:
             out[:, ax] *= amplitude_m / peak

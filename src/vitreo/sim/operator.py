@@ -63,7 +63,9 @@ def _ease(u: FloatArray) -> FloatArray:
     return u * u * (3.0 - 2.0 * u)
 
 
-def _sample(keys: list[tuple[float, FloatArray, float]], t: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _sample(
+    keys: list[tuple[float, FloatArray, float]], t: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Positions (n, 3) and gripper (n,) between keyframes (time, p, gripper), eased."""
     kt = np.array([k[0] for k in keys])
     kp = np.array([k[1] for k in keys])

@@ -63,7 +63,7 @@ class TissueConfig(StrictModel):
     grasp_max_gap_m: float = Field(5e-5, ge=0.0, description="tip within this of the surface")
     jaw_closed_rad: float = Field(0.05, ge=0.0)
     jaw_open_rad: float = Field(0.2, gt=0.0)
-    membrane_EA_N: float = Field(5e-3, gt=0.0, description="E t w of the ILM strip (N)")
+    membrane_EA_N: float = Field(0.05, gt=0.0, description="E t w of the ILM strip (N)")
     membrane_initial_length_m: float = Field(2.5e-4, gt=0.0)
     peel_force_N: float = Field(0.012, gt=0.0)
     peel_force_variation: float = Field(0.3, ge=0.0, lt=1.0)
