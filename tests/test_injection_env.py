@@ -95,14 +95,14 @@ def test_rotation_of_5_deg_does_not_abort_but_beyond_5_deg_aborts_and_retracts(e
     assert np.degrees(env.eye_rotation[:2]) == pytest.approx([5.0, 5.0], abs=0.01)
 
     env.reset(np.random.default_rng(0), schedule=[EyeRotationEvent.parse("3:6,0,0")])
-    before = None
+    before, abort_step = None, None
     for k in range(40):
         T_prev = env.T_world_tip.copy()
         res = env.apply(np.eye(4))
         if res.aborted:
-            before = T_prev
+            before, abort_step = T_prev, k
             break
-    assert env.aborted and k > 3
+    assert env.aborted and abort_step > 3  # the servo needs a few steps to pass 5 deg
     assert "beyond" in env.abort_reason
     assert abs(math.degrees(env.eye_rotation[0])) > 5.0
     # Retracted 30 mm straight back along the needle axis.

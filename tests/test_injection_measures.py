@@ -50,12 +50,12 @@ def test_response_without_a_span_is_an_error():
         response_measures(np.ones(5), 1.0, 1.0)
 
 
-def _history(T_final_world, rot=np.zeros(3)):
+def _history(T_final_world, rot=(0.0, 0.0, 0.0)):
     f = np.linspace(1.0, 0.0, 60)[:, None] * np.ones((1, 14))
     return RunHistory(
         features=f,
         T_world_tip=np.stack([T_final_world] * 60),
-        eye_rotation=np.stack([rot] * 60),
+        eye_rotation=np.stack([np.asarray(rot, float)] * 60),
         collision=np.zeros(60, bool),
         f_start=np.ones(14),
         f_end=np.zeros(14),
