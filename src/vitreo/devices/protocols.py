@@ -93,3 +93,38 @@ class Microscope(Protocol):
         ...
 
     def poll(self, t_s: float) -> TipObservation | None: ...
+
+
+# --- force sensing and haptic master (issue 4: OmSR compliance control) -----------------------
+from vitreo.control.teleop import HapticReading  # noqa: E402
+from vitreo.sensing.force import WrenchSample  # noqa: E402
+
+
+@runtime_checkable
+class ForceTorqueSensor(Protocol):
+    """A force sensor (ATI mini40 under the phantom, FBG at the tool tip, ...).
+
+    ``read(t_s)`` returns the newest raw sample available at ``t_s``: the force the environment
+    exerts on the tool, in the robot frame (N), stamped with the time it was taken. A device
+    that has nothing new returns its last sample (same stamp), so staleness is visible; garbage
+    is reported as NaN, never as a plausible number. Filtering and tare are the pipeline's job
+    (:class:`vitreo.sensing.force.ForcePipeline`).
+    """
+
+    sample_period_s: float
+
+    def read(self, t_s: float) -> WrenchSample: ...
+
+
+@runtime_checkable
+class HapticDevice(Protocol):
+    """A haptic master (Sigma.7-like): position, velocity, buttons in; force out.
+
+    ``read(t_s)`` gives the handle state (master frame, SI) at ``t_s``; ``command_force`` sets
+    the force (N, master frame) rendered until the next command; the device clips it to its own
+    limit.
+    """
+
+    def read(self, t_s: float) -> HapticReading: ...
+
+    def command_force(self, fx: float, fy: float, fz: float) -> None: ...
