@@ -1,0 +1,64 @@
+"""``vitreo omsr reach``: paper 000, Sec. III-B (open loop against the microscope position loop)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+from vitreo.commands.omsr import omsr_app
+
+console = Console()
+
+
+@omsr_app.command("reach")
+def reach(
+    points: Annotated[int, typer.Option(help="Number of random targets.")] = 50,
+    seed: Annotated[int, typer.Option(help="Seed of the robot's errors, targets and noise.")] = 0,
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="Write the results here (JSON).")
+    ] = None,
+    plot: Annotated[Path | None, typer.Option(help="Folder for the Fig. 5-like PNGs.")] = None,
+    vision: Annotated[str, typer.Option(help="Microscope: 'ideal' or 'rendered'.")] = "ideal",
+) -> None:
+    """Reach random targets open loop and with the microscope position loop (Sec. III-B)."""
+    from vitreo.experiments.omsr_reach import (
+        ReachConfig,
+        detail_table,
+        plot_reach,
+        results_table,
+        run_reach,
+    )
+
+    if vision not in ("ideal", "rendered"):
+        console.print(f"[red]--vision must be 'ideal' or 'rendered', got {vision!r}")
+        raise typer.Exit(2)
+    if points < 1:
+        console.print(f"[red]--points must be >= 1, got {points}")
+        raise typer.Exit(2)
+    cfg = ReachConfig(points=points)
+    with Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=console
+    ) as progress:
+        tasks: dict[str, int] = {}
+
+        def report(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                tasks[stage] = progress.add_task(stage, total=total)
+            progress.update(tasks[stage], completed=done)
+
+        result = run_reach(cfg, np.random.default_rng(seed), vision, report)  # type: ignore[arg-type]
+    console.print(results_table(result).to_rich())
+    console.print(detail_table(result).to_rich())
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(result.to_json(), indent=2))
+        console.print(f"[green]written to {json_path}")
+    if plot is not None:
+        for p in plot_reach(result, plot):
+            console.print(f"[green]figure {p}")
