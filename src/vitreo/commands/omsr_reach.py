@@ -62,3 +62,7 @@ def reach(
     if plot is not None:
         for p in plot_reach(result, plot):
             console.print(f"[green]figure {p}")
+
+
+def register(app: typer.Typer) -> None:
+    """Nothing to add: ``reach`` hangs on the ``omsr`` group, which ``commands.omsr`` registers."""
