@@ -21,6 +21,7 @@ from vitreo.report import Section, write_report
 DEMO_STEPS: list[tuple[str, str]] = [
     ("Microscope-to-robot registration", "vitreo.experiments.registration:demo_section"),
     ("OmSR reach (Sec. III-B)", "vitreo.experiments.omsr_reach:demo_section"),
+    ("OmSR compliance: ILM peel (Sec. III-C)", "vitreo.experiments.omsr_peel:demo_section"),
 ]
 
 DemoFunction = Callable[[Path, np.random.Generator, Console], Section]

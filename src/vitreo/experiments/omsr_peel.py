@@ -38,6 +38,8 @@ from vitreo.control.omsr_position import OmsrPositionController, PositionLoopCon
 from vitreo.control.teleop import TeleopConfig, TeleopMapping
 from vitreo.kinematics.omsr import OmsrGeometry, OmsrKinematics
 from vitreo.kinematics.omsr_model import OmsrModel
+from vitreo.paper import omsr_figures
+from vitreo.report import Section, Table
 from vitreo.sensing.force import (
     ButterworthLowPass,
     FBGSpec,
@@ -302,6 +304,9 @@ def summarise(records: list[TrialRecord], config: PeelConfig) -> dict[str, objec
             sum(np.count_nonzero(r.force_true_N > ac.desired_force_N) for r in records) * dt
         ),
         "max_adjustment_um": float(max(r.offset_m.max() for r in records) * 1e6),
+        "max_adjustment_without_push_um": float(
+            max((r.offset_m.max() for r in records if not r.push.any()), default=float("nan")) * 1e6
+        ),
         "tracking_error_um": {
             "mean": float(err.mean() * 1e6) if err.size else float("nan"),
             "max": float(err.max() * 1e6) if err.size else float("nan"),
@@ -355,3 +360,100 @@ def run_trials(
     wall = time.perf_counter() - t0
     simulated = float(sum(r.t_s[-1] for r in on) + sum(r.t_s[-1] for r in off))
     return PeelResult(summarise(on, cfg), summarise(off, cfg), on[0], off[0], simulated, wall)
+
+
+# ---------------------------------------------------------------------------------- plots
+def plot_trial(on: TrialRecord, off: TrialRecord, config: PeelConfig, out_dir: Path) -> list[Path]:
+    """Fig. 6-like plots of one trial: x/y/z of the master command and of the robot tip (mm),
+    with the compliance loop on and off, and the contact force with F_d and the threshold."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    for i, name in enumerate("xyz"):
+        ax = axes[i]
+        ax.plot(on.t_s, on.p_ref_m[:, i] * 1e3, color="tab:green", lw=1.2, label="master command")
+        ax.plot(on.t_s, on.p_tip_m[:, i] * 1e3, color="tab:red", lw=0.9, label="robot (compliance)")
+        ax.plot(
+            off.t_s, off.p_tip_m[:, i] * 1e3, color="tab:gray", lw=0.7, ls="--", label="robot (off)"
+        )
+        ax.set_ylabel(f"{name} (mm)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    ax = axes[3]
+    ax.plot(off.t_s, off.force_true_N * 1e3, color="tab:gray", lw=0.7, label="compliance off")
+    ax.plot(on.t_s, on.force_true_N * 1e3, color="tab:red", lw=1.0, label="compliance on (truth)")
+    ax.plot(on.t_s, on.force_meas_N * 1e3, color="tab:blue", lw=0.6, label="measured (73 Hz)")
+    ac = config.admittance
+    ax.axhline(ac.desired_force_N * 1e3, color="tab:orange", ls="--", label="F_d")
+    ax.axhline(ac.threshold_force_N * 1e3, color="k", ls=":", label="threshold")
+    top = max(ac.threshold_force_N * 1e3 * 1.5, float(np.max(on.force_true_N)) * 1.2e3)
+    ax.set_ylim(0, min(top, 1.2 * float(np.max(off.force_true_N)) * 1e3 + 10))
+    ax.set_ylabel("force (mN)")
+    ax.set_xlabel("time (s): ILM peel, then needle insertion")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = out_dir / "omsr_peel_trial.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
+
+
+# ---------------------------------------------------------------------------------- report
+def results_table(result: PeelResult) -> Table:
+    """Paper vs compliance on vs compliance off (paper 000, Sec. III-C)."""
+    paper = omsr_figures()
+    pf = paper["peel_force_mN"]
+    on, off = result.compliance, result.no_compliance
+    fon, foff = on["force_mN"], off["force_mN"]  # type: ignore[index]
+    t = Table(
+        "ILM peel contact force and safety (paper 000, Sec. III-C)",
+        ["figure", "paper", "compliance on", "compliance off"],
+        caption="force: filtered F/T magnitude over the peel's contact samples; violations: "
+        "ground-truth force above 60 mN (episodes, over all trials)",
+    )
+    for key in ("mean", "mode", "median", "std"):
+        t.add_row(f"force {key} (mN)", pf[key], fon[key], foff[key])  # type: ignore[index]
+    t.add_row("force max (mN)", None, fon["max"], foff["max"])  # type: ignore[index]
+    t.add_row("max true force (mN)", None, on["max_true_force_mN"], off["max_true_force_mN"])
+    t.add_row("violations > 60 mN", 0, on["violations"], off["violations"])
+    t.add_row(
+        "trials with a violation", None, on["trials_with_violation"], off["trials_with_violation"]
+    )
+    t.add_row("time above F_d (s)", None, on["time_above_Fd_s"], off["time_above_Fd_s"])
+    t.add_row(
+        "max adjustment (um)", paper["max_dynamic_adjustment_um"], on["max_adjustment_um"], None
+    )
+    t.add_row(
+        "max adjustment, trials without push (um)",
+        paper["max_dynamic_adjustment_um"],
+        on["max_adjustment_without_push_um"],
+        None,
+    )
+    ton, toff = on["tracking_error_um"], off["tracking_error_um"]
+    t.add_row("tracking error mean (um)", None, ton["mean"], toff["mean"])  # type: ignore[index]
+    t.add_row("tracking error max (um)", None, ton["max"], toff["max"])  # type: ignore[index]
+    return t
+
+
+def demo_section(out_dir: Path, rng: np.random.Generator, console: object) -> Section:
+    """``vitreo demo``: one trial (both arms) beside the paper's numbers."""
+    seed = int(rng.integers(0, 2**31 - 1))
+    result = run_trials(1, seed)
+    figures = plot_trial(result.example_on, result.example_off, load_peel_config(), out_dir)
+    return Section(
+        title="OmSR compliance control: teleoperated ILM peel and needle insertion",
+        text=(
+            "One seeded trial: a scripted surgeon (tremor, unsafe pushes) on a simulated Sigma.7 "
+            "peels the ILM and inserts a needle; the admittance loop (F_d 40 mN, threshold 60 mN) "
+            "around the issue-3 position loop, against the same trial with it off. "
+            f"Real-time factor {result.simulated_s / result.wall_s:.1f}."
+        ),
+        tables=[results_table(result)],
+        figures=figures,
+        command=f"vitreo omsr peel --trials 1 --seed {seed} --plot DIR",
+    )

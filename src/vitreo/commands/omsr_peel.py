@@ -1,0 +1,60 @@
+"""``vitreo omsr peel``: teleoperated ILM peeling and needle insertion (paper 000, Sec. III-C)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+from vitreo.commands.omsr import omsr_app
+from vitreo.config import ConfigError
+
+console = Console()
+
+
+@omsr_app.command("peel")
+def peel(
+    trials: Annotated[int, typer.Option(min=1, help="Seeded trials (each arm).")] = 20,
+    seed: Annotated[int, typer.Option(help="Seed of every random generator.")] = 0,
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="Write the results here (JSON).")
+    ] = None,
+    plot: Annotated[Path | None, typer.Option(help="Folder for the Fig. 6-like plots.")] = None,
+    config: Annotated[
+        Path | None, typer.Option(help="TOML configuration (default: configs/omsr/peel.toml).")
+    ] = None,
+) -> None:
+    """Run the peel + insertion trials with the compliance loop on and off; print and save."""
+    from vitreo.experiments.omsr_peel import load_peel_config, plot_trial, results_table, run_trials
+
+    try:
+        cfg = load_peel_config(config)
+    except ConfigError as err:
+        console.print(f"[red]{err}")
+        raise typer.Exit(2) from None
+    with Progress(
+        TextColumn("[bold]peel trials"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+        TimeRemainingColumn(), console=console,
+    ) as bar:  # fmt: skip
+        task = bar.add_task("trials", total=trials)
+        result = run_trials(trials, seed, cfg, lambda k: bar.update(task, completed=k))
+    console.print(results_table(result).to_rich())
+    console.print(
+        f"simulated {result.simulated_s:.0f} s in {result.wall_s:.1f} s wall "
+        f"(real-time factor {result.simulated_s / result.wall_s:.1f})"
+    )
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(result.to_json(seed, trials), indent=1), "utf-8")
+        console.print(f"[green]results written to {json_path}")
+    if plot is not None:
+        for p in plot_trial(result.example_on, result.example_off, cfg, plot):
+            console.print(f"[green]plot written to {p}")
+
+
+def register(app: typer.Typer) -> None:
+    """The command is attached to ``omsr_app`` on import; nothing else to add."""
