@@ -318,25 +318,37 @@ def test_epnp_building_blocks_against_direct_solves() -> None:
     from vitreo.estimation import epnp
 
     _, cam, _, p, uv, _ = _data("paper", 15, 0.5, 30)
-    ctrl, alpha = epnp._control_frame(p)
+    ctrl, alpha = (a[0] for a in epnp._control_frame(p[None]))
     # the analytic barycentric weights equal a direct 3x3 solve, and reproduce the points
     np.testing.assert_allclose(alpha, epnp.barycentric(p, ctrl), atol=1e-9)
     np.testing.assert_allclose(alpha @ ctrl, p, atol=1e-15)
-    # the batched, padded beta approximations equal three separate least-squares solves
+    # the batched, padded beta approximations equal separate least-squares solves
     xy_n = uv @ cam.K_inv[:2, :2].T + cam.K_inv[:2, 2]
-    kernel = epnp._kernel(alpha, xy_n)
+    kernel = epnp._kernel(alpha[None], xy_n[None])
     L = epnp._l_6x10(kernel)
-    rho = ((ctrl[epnp._PA] - ctrl[epnp._PB]) ** 2).sum(axis=1)
-    betas = epnp._approx_betas(L, rho)
-    b1 = np.linalg.lstsq(L[:, [0, 1, 3, 6]], rho, rcond=None)[0]
+    rho = ((ctrl[epnp._PA] - ctrl[epnp._PB]) ** 2).sum(axis=1)[None]
+    betas = epnp._approx_betas(L, rho)[0]
+    b1 = np.linalg.lstsq(L[0][:, [0, 1, 3, 6]], rho[0], rcond=None)[0]
     s1 = np.sqrt(abs(b1[0]))
     np.testing.assert_allclose(abs(betas[0]), np.abs([s1, *(b1[1:] / s1)]), rtol=1e-5)
-    b3 = np.linalg.lstsq(L[:, [0, 1, 2, 3, 4]], rho, rcond=None)[0]
+    b3 = np.linalg.lstsq(L[0][:, [0, 1, 2, 3, 4]], rho[0], rcond=None)[0]
     assert abs(betas[2, 0]) == pytest.approx(np.sqrt(abs(b3[0])), rel=1e-5)
     # the distance constraints hold after Gauss-Newton (noise-free kernel: exactly)
     _, cam0, _, p0, uv0, _ = _data("paper", 15, 0.0, 30)
-    ctrl0, alpha0 = epnp._control_frame(p0)
-    L0 = epnp._l_6x10(epnp._kernel(alpha0, uv0 @ cam0.K_inv[:2, :2].T + cam0.K_inv[:2, 2]))
-    rho0 = ((ctrl0[epnp._PA] - ctrl0[epnp._PB]) ** 2).sum(axis=1)
+    ctrl0, alpha0 = epnp._control_frame(p0[None])
+    L0 = epnp._l_6x10(epnp._kernel(alpha0, (uv0 @ cam0.K_inv[:2, :2].T + cam0.K_inv[:2, 2])[None]))
+    rho0 = ((ctrl0[0][epnp._PA] - ctrl0[0][epnp._PB]) ** 2).sum(axis=1)[None]
     b = epnp._gauss_newton_betas(L0, rho0, epnp._approx_betas(L0, rho0))
-    assert np.abs(epnp._b10(b) @ L0.T - rho0).max(axis=1).min() < 1e-12 * rho0.max()
+    assert np.abs(epnp._b10(b[0]) @ L0[0].T - rho0[0]).max(axis=1).min() < 1e-12 * rho0.max()
+
+
+def test_batched_epnp_equals_one_by_one() -> None:
+    from vitreo.estimation.epnp import solve_epnp_batch
+
+    data = [_data(name, 10, 0.5, 40 + i)[1:5] for i, name in enumerate(["paper", "paper", "paper"])]
+    cam = data[0][0]
+    P = np.stack([d[2] for d in data])
+    UV = np.stack([d[3] for d in data])
+    T_batch = solve_epnp_batch(P, UV, cam)
+    for i in range(3):
+        np.testing.assert_allclose(T_batch[i], solve_epnp(P[i], UV[i], cam), atol=1e-12)

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vitreo.camera import PinholeCamera
-from vitreo.estimation.epnp import solve_epnp
+from vitreo.estimation.epnp import solve_epnp, solve_epnp_batch
 from vitreo.geometry.se3 import hat3, se3_exp
 
 FloatArray = NDArray[np.float64]
@@ -237,6 +237,13 @@ def robust_cost(norms_px: FloatArray, loss: str, scale_px: float) -> float:
 # -- initialisation ----------------------------------------------------------------------------
 
 
+#: Relative cost change at which the robust (IRLS) stage stops when a least-squares polish on
+#: the inliers follows: it only has to tell inliers from outliers.
+ROBUST_STAGE_TOLERANCE = 1e-4
+#: Hypotheses drawn and solved together (one batched EPnP call) by the robust initialisation.
+CONSENSUS_BATCH = 16
+
+
 def _consensus_init(
     p: FloatArray,
     uv: FloatArray,
@@ -246,29 +253,36 @@ def _consensus_init(
     max_hypotheses: int,
     confidence: float = 0.999,
 ) -> FloatArray:
-    """EPnP on random 6-point subsets; EPnP again on the largest consensus set. -> (4, 4)."""
+    """EPnP on random 6-point subsets; EPnP again on the largest consensus set. -> (4, 4).
+
+    Subsets are drawn and solved in batches of :data:`CONSENSUS_BATCH` (one batched EPnP); after
+    each batch the number of subsets needed for ``confidence`` is re-estimated from the best
+    inlier fraction, as in RANSAC, up to ``max_hypotheses``.
+    """
     n = len(p)
+    K = camera.K
     best_count, best_mask = -1, np.ones(n, dtype=bool)
-    needed, k = max_hypotheses, 0
-    while k < needed:
-        k += 1
-        idx = rng.choice(n, MIN_POINTS, replace=False)
-        T = solve_epnp(p[idx], uv[idx], camera)
-        z = p @ T[2, :3] + T[2, 3]
-        if np.any(z <= 0):
-            continue
-        mask = np.linalg.norm(_residuals(T, p, uv, camera.K), axis=1) <= threshold_px
-        count = int(mask.sum())
-        if count > best_count:
-            best_count, best_mask = count, mask
-            w = count / n
+    needed, done = max_hypotheses, 0
+    while done < needed:
+        m = min(CONSENSUS_BATCH, needed - done)
+        done += m
+        idx = rng.random((m, n)).argsort(axis=1)[:, :MIN_POINTS]  # m subsets without repeats
+        T = solve_epnp_batch(p[idx], uv[idx], camera)  # (m, 4, 4)
+        h = p @ (K @ T[:, :3, :3]).swapaxes(-1, -2) + (K @ T[:, :3, 3:]).swapaxes(-1, -2)
+        z = h[..., 2]
+        uv_hat = h[..., :2] / np.where(z > 0, z, 1.0)[..., None]
+        masks = (np.linalg.norm(uv_hat - uv, axis=2) <= threshold_px) & (z > 0).all(axis=1)[:, None]
+        counts = masks.sum(axis=1)
+        j = int(np.argmax(counts))
+        if counts[j] > best_count:
+            best_count, best_mask = int(counts[j]), masks[j]
+            w = best_count / n
             if w >= 1.0:
                 break
             p_good = w**MIN_POINTS
             if p_good > 0:
-                needed = min(
-                    max_hypotheses, math.ceil(math.log(1 - confidence) / math.log1p(-p_good))
-                )
+                k_needed = math.ceil(math.log(1 - confidence) / math.log1p(-p_good))
+                needed = min(max_hypotheses, max(k_needed, done))
     if best_count < MIN_POINTS:
         return solve_epnp(p, uv, camera)
     return solve_epnp(p[best_mask], uv[best_mask], camera)
@@ -572,10 +586,13 @@ def register_camera_to_robot(
         covariance = _inverse(info)
         p_eval = p_ref
     else:
+        polish = loss != "l2" and polish_inliers
+        # before a polish, the robust stage only has to separate inliers from outliers
+        tol_first = max(tolerance, ROBUST_STAGE_TOLERANCE) if polish else tolerance
         T, iterations, converged = _lm_pose(
-            T0, p, q, camera, loss, loss_scale_px, max_iterations, tolerance
+            T0, p, q, camera, loss, loss_scale_px, max_iterations, tol_first
         )
-        if loss != "l2" and polish_inliers:
+        if polish:
             keep = np.linalg.norm(_residuals(T, p, q, camera.K), axis=1) <= threshold
             if keep.sum() >= MIN_POINTS:
                 T, more, converged = _lm_pose(
