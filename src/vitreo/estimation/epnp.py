@@ -76,6 +76,7 @@ _RIDGE4 = 1e-18 * np.eye(4)
 _DB10 = np.zeros((10, 4, 4))
 _DB10[np.arange(10), _BI, _BJ] += 1.0
 _DB10[np.arange(10), _BJ, _BI] += 1.0
+_DB10_FLAT = _DB10.reshape(10, 16)  # [col, k * 4 + m]
 
 
 def control_points(p_world: FloatArray) -> FloatArray:
@@ -186,7 +187,7 @@ def _gauss_newton_betas(
     b = betas.copy()
     B, C = b.shape[:2]
     # d(L b10)/d(beta_k) at row p = sum_m G[m, p, k] beta_m
-    G = np.einsum("ckm,bpc->bmpk", _DB10, L).reshape(B, 4, 24)
+    G = (L.reshape(-1, 10) @ _DB10_FLAT).reshape(B, 6, 4, 4).transpose(0, 3, 1, 2).reshape(B, 4, 24)
     Lt = L.transpose(0, 2, 1)
     for _ in range(iterations):
         A = (b @ G).reshape(B, C, 6, 4)
