@@ -254,10 +254,15 @@ def analytic_features(
 
 # -- rendered / camera frames ---------------------------------------------------------------------
 
-#: HSV thresholds (OpenCV: H in [0, 180), S and V in [0, 255]) of the simplified eye's colours.
-RED_HSV = ((0, 120, 60), (10, 255, 255), (170, 120, 60), (180, 255, 255))
-BLUE_HSV = ((100, 120, 60), (135, 255, 255))
-GREEN_HSV = ((40, 120, 60), (85, 255, 255))
+#: HSV thresholds (OpenCV: H in [0, 180), S and V in [0, 255]). The simplified eye's iris, pupil
+#: and marker are saturated and bright; the sclera (white) and the background (dark) are not.
+COLOUR_HSV = ((0, 120, 60), (180, 255, 255))
+#: Hue bands: red (wraps round 0), blue, green.
+RED_HUE = (10, 170)  # hue <= 10 or >= 170
+BLUE_HUE = (100, 135)
+GREEN_HUE = (40, 85)
+#: A blob is of a colour class when at least this fraction of its pixels has that hue.
+MIN_HUE_FRACTION = 0.9
 #: Smallest marker blob (px) accepted.
 MIN_MARKER_PX = 3
 #: An iris mask that fills less than this fraction of its fitted ellipse is called occluded.
@@ -277,39 +282,74 @@ class CameraFeatures:
     reason: str = ""
 
 
-def segment(rgb: NDArray[np.uint8]) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
-    """Colour-threshold masks (uint8 0/255) of the iris disc (red iris + blue pupil) and of the
-    green orientation marker, from an RGB frame (H, W, 3)."""
+@dataclass(frozen=True)
+class Blob:
+    """A connected colour region: its outer contour (P, 2) ``(u, v)``, the filled region as a
+    mask of its bounding box, and the box ``(x, y, w, h)``."""
+
+    contour: NDArray[np.int32]
+    mask: NDArray[np.uint8]
+    box: tuple[int, int, int, int]
+
+    @property
+    def pixels(self) -> int:
+        return int(cv2.countNonZero(self.mask))
+
+
+def segment(rgb: NDArray[np.uint8]) -> tuple[Blob | None, Blob | None]:
+    """Colour-threshold segmentation of an RGB frame (H, W, 3): the iris blob (red iris and blue
+    pupil together, the largest such region) and the orientation-marker blob (the largest green
+    region), each ``None`` when absent."""
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
-    red = cv2.inRange(hsv, RED_HSV[0], RED_HSV[1]) | cv2.inRange(hsv, RED_HSV[2], RED_HSV[3])
-    blue = cv2.inRange(hsv, BLUE_HSV[0], BLUE_HSV[1])
-    green = cv2.inRange(hsv, GREEN_HSV[0], GREEN_HSV[1])
-    return red | blue, green
+    colour = cv2.inRange(hsv, COLOUR_HSV[0], COLOUR_HSV[1])
+    contours, _ = cv2.findContours(colour, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    iris: Blob | None = None
+    marker: Blob | None = None
+    for c in contours:
+        x, y, w, h = cv2.boundingRect(c)
+        filled = np.zeros((h, w), np.uint8)
+        cv2.drawContours(filled, [c], 0, 255, thickness=cv2.FILLED, offset=(-x, -y))
+        region = cv2.bitwise_and(filled, colour[y : y + h, x : x + w])
+        hue = hsv[y : y + h, x : x + w, 0][region > 0]
+        if hue.size == 0:
+            continue
+        red_or_blue = np.mean(
+            (hue <= RED_HUE[0])
+            | (hue >= RED_HUE[1])
+            | ((hue >= BLUE_HUE[0]) & (hue <= BLUE_HUE[1]))
+        )
+        green = np.mean((hue >= GREEN_HUE[0]) & (hue <= GREEN_HUE[1]))
+        blob = Blob(c[:, 0, :], region, (x, y, w, h))
+        if red_or_blue >= MIN_HUE_FRACTION and (iris is None or hue.size > iris.pixels):
+            iris = blob
+        elif green >= MIN_HUE_FRACTION and (marker is None or hue.size > marker.pixels):
+            marker = blob
+    return iris, marker
 
 
-def iris_edge_points(iris_mask: NDArray[np.uint8]) -> tuple[FloatArray | None, str]:
-    """Edge pixels (P, 2) ``(u, v)`` of the largest iris blob, or ``(None, reason)``.
+def iris_edge_points(iris: Blob | None, shape: tuple[int, int]) -> tuple[FloatArray | None, str]:
+    """Edge pixels (P, 2) ``(u, v)`` of the iris blob in an image of ``shape = (H, W)``, or
+    ``(None, reason)``.
 
     The contour of a binary mask runs through the centres of its boundary pixels, half a pixel
-    inside the true edge; the contour of the mask dilated by one pixel runs half a pixel outside.
+    inside the true edge; the contour of the region dilated by one pixel runs half a pixel outside.
     Both are returned together, so a least-squares fit sees an unbiased edge.
     """
-    contours, _ = cv2.findContours(iris_mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    if not contours:
+    if iris is None:
         return None, "iris not found"
-    k = int(np.argmax([cv2.contourArea(c) for c in contours]))
-    inner = contours[k][:, 0, :]
-    h, w = iris_mask.shape
-    if inner[:, 0].min() <= 0 or inner[:, 1].min() <= 0 or inner[:, 0].max() >= w - 1:
+    inner = iris.contour
+    h, w = shape
+    if inner[:, 0].min() <= 0 or inner[:, 1].min() <= 0:
         return None, "iris touches the image border"
-    if inner[:, 1].max() >= h - 1:
+    if inner[:, 0].max() >= w - 1 or inner[:, 1].max() >= h - 1:
         return None, "iris touches the image border"
-    blob = np.zeros_like(iris_mask)
-    cv2.drawContours(blob, contours, k, 255, thickness=cv2.FILLED)
+    x, y, bw, bh = iris.box
+    padded = np.zeros((bh + 4, bw + 4), np.uint8)
+    cv2.drawContours(padded, [inner[:, None, :]], 0, 255, cv2.FILLED, offset=(2 - x, 2 - y))
     outer_c, _ = cv2.findContours(
-        cv2.dilate(blob, np.ones((3, 3), np.uint8)), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+        cv2.dilate(padded, np.ones((3, 3), np.uint8)), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
     )
-    outer = max(outer_c, key=cv2.contourArea)[:, 0, :]
+    outer = max(outer_c, key=cv2.contourArea)[:, 0, :] + np.array([x - 2, y - 2])
     return np.vstack([inner, outer]).astype(float), ""
 
 
@@ -327,34 +367,34 @@ def camera_features(config: EyeSceneConfig, rgb: NDArray[np.uint8]) -> CameraFea
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"frame must be an RGB uint8 image (H, W, 3), got {rgb.shape} {rgb.dtype}")
     h, w = rgb.shape[:2]
-    iris_mask, marker_mask = segment(rgb)
-    pts, reason = iris_edge_points(iris_mask)
-    if pts is None:
+    iris, marker = segment(rgb)
+    pts, reason = iris_edge_points(iris, (h, w))
+    if pts is None or iris is None:
         return CameraFeatures(nan, False, reason)
     u0, v0, s = image_scaling(w, h)
-    conic = fit_conic((pts[:, 0] - u0) / s, (pts[:, 1] - v0) / s)
+    x, y = (pts[:, 0] - u0) / s, (pts[:, 1] - v0) / s
+    conic = fit_conic(x, y)
     centre, minor = conic_centre_and_minor_axis(conic)
     if not np.isfinite(minor) or minor * s < config.min_iris_px:
         return CameraFeatures(nan, False, "iris too small or not an ellipse")
-    # Occlusion: the blob must fill its fitted ellipse.
+    # Occlusion: the blob must fill its fitted ellipse, and its edge must follow it.
     c1, c2 = conic[0], conic[1]
     det = c2 - 0.25 * c1 * c1
     f0 = conic[4] + 0.5 * (conic[2] * centre[0] + conic[3] * centre[1])
     ellipse_area_px = math.pi * (-f0) / math.sqrt(det) * s * s
-    if cv2.countNonZero(iris_mask) < MIN_FILL_FRACTION * ellipse_area_px:
+    if iris.pixels < MIN_FILL_FRACTION * ellipse_area_px:
         return CameraFeatures(nan, False, "iris occluded (blob does not fill its ellipse)")
-    x, y = (pts[:, 0] - u0) / s, (pts[:, 1] - v0) / s
     f = x * x + conic[0] * x * y + conic[1] * y * y + conic[2] * x + conic[3] * y + conic[4]
     gx = 2 * x + conic[0] * y + conic[2]
     gy = conic[0] * x + 2 * conic[1] * y + conic[3]
     dist_px = np.abs(f) / np.maximum(np.hypot(gx, gy), 1e-12) * s  # first-order distance
     if np.mean(dist_px < EDGE_INLIER_PX) < MIN_EDGE_INLIERS:
         return CameraFeatures(nan, False, "iris occluded (edge departs from its ellipse)")
-    m = cv2.moments(marker_mask, binaryImage=True)
-    if m["m00"] < MIN_MARKER_PX:
+    if marker is None or marker.pixels < MIN_MARKER_PX:
         return CameraFeatures(nan, False, "orientation marker not found")
-    mx = (m["m10"] / m["m00"] - u0) / s
-    my = (m["m01"] / m["m00"] - v0) / s
+    m = cv2.moments(marker.mask, binaryImage=True)
+    mx = (m["m10"] / m["m00"] + marker.box[0] - u0) / s
+    my = (m["m01"] / m["m00"] + marker.box[1] - v0) / s
     d = centre - np.array([mx, my])
     values = np.concatenate([conic, [math.atan2(d[1], d[0]), math.hypot(d[0], d[1])]])
     return CameraFeatures(values, True)
