@@ -123,6 +123,8 @@ class OmsrPositionController:
         self.model = model
         self.measurement = registration
         self.limits = [(float(a), float(b)) for a, b in limits]
+        margin = [*self.config.limit_margin, 0.0, 0.0]
+        self._bounds = [(lo - m, hi + m) for (lo, hi), m in zip(self.limits, margin, strict=True)]
         self.status = PositionStatus()
         bl = self.config.backlash_compensation
         self._half_bl = [0.0, 0.0, 0.0] if bl is None else [0.5 * b for b in bl]
@@ -154,6 +156,10 @@ class OmsrPositionController:
         self._hist_i = 0
         self._out = [0.0] * 5
         self._dt = 0.0
+        self._n_hist = 2
+        self._quiescent = False
+        self._ik_key: tuple[float, float, float, float] | None = None
+        self._ik = (math.nan, math.nan, math.nan)
         if measured_jp is not None:
             self._ref = list(self._model_tip(measured_jp))
 
@@ -179,6 +185,32 @@ class OmsrPositionController:
             self._hold = list(measured_jp) if ok else list(self._out)
         assert self._hold is not None
         return list(self._hold)
+
+    def _record(self, rec: tuple[float, float, float, float, float], n_hist: int) -> None:
+        if len(self._hist) < n_hist:
+            self._hist.append(rec)
+            self._hist_i = len(self._hist) % n_hist
+        else:
+            self._hist[self._hist_i] = rec
+            self._hist_i = (self._hist_i + 1) % n_hist
+
+    @property
+    def quiescent(self) -> bool:
+        """True when the last tick changed nothing but the clock and the history: the next ticks
+        with the same setpoint, the same encoder readings and no observation are identical, so
+        :meth:`advance_quiescent` may stand in for them."""
+        return self._quiescent
+
+    def advance_quiescent(self, n: int, dt: float) -> None:
+        """Exactly ``n`` ticks of :meth:`step` with unchanged inputs and no observation, in one
+        call (a simulation shortcut; the state afterwards is the same bit for bit)."""
+        if not self._quiescent or dt != self._dt:
+            raise RuntimeError("advance_quiescent needs a quiescent controller and the same dt")
+        last = self._hist[(self._hist_i - 1) % len(self._hist)]
+        n_hist = self._n_hist
+        for _ in range(n):
+            self.t_s += dt
+            self._record((self.t_s, last[1], last[2], last[3], last[4]), n_hist)
 
     def _jp_at(self, t: float) -> tuple[float, float, float, float, float] | None:
         """Encoder reading recorded nearest to time ``t`` (None if older than the history)."""
@@ -244,8 +276,10 @@ class OmsrPositionController:
         """One control tick; returns ``servo_jp`` (5,) for the drives (m / rad)."""
         cfg = self.config
         st = self.status
+        self._quiescent = False
         if dt != self._dt:
             self._under_decay = math.exp(-dt / cfg.approach_time_s)
+            self._n_hist = max(2, round(cfg.history_s / dt))
         self._dt = dt
         self.t_s += dt
         if st.mode is Mode.SAFE_HOLD:
@@ -255,16 +289,16 @@ class OmsrPositionController:
         sx, sy, sz = p_setpoint[0], p_setpoint[1], p_setpoint[2]
         if not math.isfinite(sx + sy + sz):
             return self._fault(f"p_setpoint = {list(p_setpoint)}: not finite", measured_jp)
-        lims = self.limits
+        bounds = self._bounds
         for i in range(5):
             q = measured_jp[i]
-            lo, hi = lims[i]
-            m = cfg.limit_margin[i] if i < 3 else 0.0
-            if not (lo - m <= q <= hi + m):
+            lo, hi = bounds[i]
+            if not (lo <= q <= hi):
+                lo, hi = self.limits[i]
                 return self._fault(f"measured_jp[{i}] = {q}: outside [{lo}, {hi}]", measured_jp)
         # history of the joints' output positions (encoder minus the backlash lead we applied),
         # looked up at a frame's exposure time
-        n_hist = max(2, round(cfg.history_s / dt))
+        n_hist = self._n_hist
         d, hb = self._dir, self._half_bl
         rec = (
             self.t_s,
@@ -273,19 +307,26 @@ class OmsrPositionController:
             measured_jp[2] - d[2] * hb[2],
             measured_jp[3],
         )
-        if len(self._hist) < n_hist:
-            self._hist.append(rec)
-            self._hist_i = len(self._hist) % n_hist
-        else:
-            self._hist[self._hist_i] = rec
-            self._hist_i = (self._hist_i + 1) % n_hist
+        self._record(rec, n_hist)
         if self._ref is None:
             self._ref = list(self._model_tip(measured_jp))
         ls = self._last_setpoint
         jump = cfg.new_target_distance_m
-        if not (abs(sx - ls[0]) <= jump and abs(sy - ls[1]) <= jump and abs(sz - ls[2]) <= jump):
-            self._n_avg = 0  # a new target: the motion error there is averaged afresh
+        if not (sx == ls[0] and sy == ls[1] and sz == ls[2]):
+            if not (
+                abs(sx - ls[0]) <= jump and abs(sy - ls[1]) <= jump and abs(sz - ls[2]) <= jump
+            ):
+                self._n_avg = 0  # a new target: the motion error there is averaged afresh
             ls[0], ls[1], ls[2] = sx, sy, sz
+            # a setpoint the model cannot reach is refused before the robot moves toward it
+            try:
+                ok = self.model.inverse(sx, sy, sz, theta_gamma[0])[3]
+            except KinematicsError as err:
+                return self._fault(f"p_setpoint: {err}", measured_jp)
+            if not ok:
+                return self._fault(
+                    f"p_setpoint = {[sx, sy, sz]} m: outside the joint limits", measured_jp
+                )
         # vision
         st.vision_fresh = False
         if cfg.use_vision and observation is not None:
@@ -303,11 +344,21 @@ class OmsrPositionController:
         ref, vel = self._ref, self._vel
         vmax, amax = cfg.max_speed_m_s, cfg.max_accel_m_s2
         moving = False
-        for i in range(3):
+        idle = (
+            ref[0] == target[0]
+            and ref[1] == target[1]
+            and ref[2] == target[2]
+            and vel[0] == 0.0
+            and vel[1] == 0.0
+            and vel[2] == 0.0
+        )
+        for i in () if idle else range(3):
             d = target[i] - ref[i]
             v = vel[i]
-            # speed that still lets the axis stop on the target at amax
-            vstop = math.sqrt(2.0 * amax * abs(d))
+            # the fastest speed that still stops on the target in whole ticks at amax (the
+            # discrete-time braking curve, so the last step needs no more than amax * dt)
+            adt = amax * dt
+            vstop = adt * (math.sqrt(2.0 * abs(d) / (adt * dt) + 0.25) - 0.5)
             vdes = math.copysign(min(vmax, vstop), d)
             dv = amax * dt
             if vdes > v + dv:
@@ -325,13 +376,20 @@ class OmsrPositionController:
                 moving = True
             vel[i] = v
         st.ref_moving = moving
-        # inverse kinematics of the model
-        try:
-            rod, phi, r, ok = self.model.inverse(ref[0], ref[1], ref[2], theta_gamma[0])
-        except KinematicsError as err:
-            return self._fault(f"IK: {err}", measured_jp)
-        if not ok:
-            return self._fault(f"IK: p_ref = {ref} outside the joint limits", measured_jp)
+        # inverse kinematics of the model (reused while the reference and roll stand still)
+        th = theta_gamma[0]
+        key = (ref[0], ref[1], ref[2], th)
+        quiet = idle and observation is None and key == self._ik_key
+        if key != self._ik_key:
+            try:
+                rod, phi, r, ok = self.model.inverse(ref[0], ref[1], ref[2], th)
+            except KinematicsError as err:
+                return self._fault(f"IK: {err}", measured_jp)
+            if not ok:
+                return self._fault(f"IK: p_ref = {ref} outside the joint limits", measured_jp)
+            self._ik_key = key
+            self._ik = (rod, phi, r)
+        rod, phi, r = self._ik
         out = self._out
         tgt = (rod, phi, r)
         hb = self._half_bl
@@ -366,7 +424,17 @@ class OmsrPositionController:
             if o != out[i]:
                 self._last_cmd_change_t = self.t_s
             out[i] = o
-        out[3] = theta_gamma[0]
+        if out[3] != th or out[4] != theta_gamma[1]:
+            self._last_cmd_change_t = self.t_s
+        self._quiescent = (
+            quiet
+            and self._last_cmd_change_t != self.t_s
+            and under[0] == 0.0
+            and under[1] == 0.0
+            and under[2] == 0.0
+            and not (self._holding[0] or self._holding[1] or self._holding[2])
+        )
+        out[3] = th
         out[4] = theta_gamma[1]
         return list(out)
 

@@ -42,6 +42,7 @@ from vitreo.estimation.omsr_calibration import KinematicCalibration, identify_ki
 from vitreo.estimation.registration import register_camera_to_robot
 from vitreo.kinematics.omsr import OmsrGeometry, OmsrKinematics
 from vitreo.kinematics.omsr_model import OmsrModel
+from vitreo.report import Section, Table
 from vitreo.sim.microscope_scene import load_microscope_scene
 from vitreo.sim.omsr_drives import default_drive_params
 from vitreo.sim.omsr_microscope import IdealMicroscope
@@ -185,6 +186,7 @@ class _World:
         self.robot = OmsrRobot(self.errors, self.home, drives, cfg.dt_s)
         self.mic_rng = np.random.default_rng(rng.integers(2**63))
         self.vision = vision
+        self.skip_quiescent = True
         self.microscope = self._make_microscope()
         self.simulated_s = 0.0
 
@@ -239,13 +241,25 @@ class _World:
         frames = 0
         cam_used: PinholeCamera | None = None
         n_frames = cfg.measure_frames if frames_wanted is None else frames_wanted
-        for k in range(max_ticks + 30 * n_frames):
+        next_event = getattr(mic, "next_event_s", None) if self.skip_quiescent else None
+        k_end = max_ticks + 30 * n_frames
+        k = -1
+        while k < k_end - 1:
+            k += 1
+            # exact shortcut: nothing moves and the microscope has nothing before its next event
+            if next_event is not None and ctrl.quiescent and robot.at_rest():
+                n = math.floor((next_event() - robot.t_s) / dt) - 1
+                n = min(n, k_end - 1 - k, max_ticks - k if not measuring and k < max_ticks else n)
+                if n > 0:
+                    robot.advance_at_rest(n)
+                    ctrl.advance_quiescent(n, dt)
+                    k += n
             jp = robot.measured_jp
             obs = mic.poll(robot.t_s)
             cmd = ctrl.step(dt, p_sp, jp, obs, tg)
             robot.servo_jp(cmd)
             robot.step()
-            if k % 5 == 0:
+            if k % 10 == 0:
                 psi, phi, r, _ = robot.true_joints()
                 samples.append((robot.t_s, *kin.forward3(psi, phi, r)))
             if ctrl.status.mode is Mode.SAFE_HOLD:
@@ -532,3 +546,94 @@ def plot_reach(result: ReachResult, out_dir: Path) -> list[Path]:
     plt.close(fig)
     paths.append(p)
     return paths
+
+
+def results_table(result: ReachResult, paper: dict[str, Any] | None = None) -> Table:
+    """Per-axis mean |error| (um): the paper's and ours, microscope-measured and ground truth."""
+    from vitreo.paper import omsr_figures
+
+    fig = paper if paper is not None else omsr_figures()
+    o, c = result.open_loop.summary(), result.closed_loop.summary()
+    table = Table(
+        "OmSR reach (Sec. III-B): mean |error| per axis (um)",
+        [
+            "axis",
+            "paper open loop",
+            "open loop (microscope)",
+            "open loop (truth)",
+            "paper closed loop",
+            "closed loop (microscope)",
+            "closed loop (truth)",
+        ],
+        caption="microscope = depth-based measurement of Sec. II-E (what the paper measured); "
+        "truth = simulation ground truth",
+    )
+    for ax in AXES:
+        table.add_row(
+            ax,
+            fig["open_loop_mean_error_um"][ax],
+            o["mean_abs_error_um"][ax],
+            o["ground_truth_mean_abs_error_um"][ax],
+            fig["closed_loop_mean_error_um"][ax],
+            c["mean_abs_error_um"][ax],
+            c["ground_truth_mean_abs_error_um"][ax],
+        )
+    return table
+
+
+def detail_table(result: ReachResult) -> Table:
+    """Settle times, faults, registration and identification figures."""
+    o, c = result.open_loop.summary(), result.closed_loop.summary()
+    j = result.to_json()
+    t = Table("OmSR reach: settle times, registration, identification", ["quantity", "value"])
+    t.add_row(
+        "open loop settle time mean / max (s)",
+        f"{o['settle_time_s']['mean']:.3f} / {o['settle_time_s']['max']:.3f}",
+    )
+    t.add_row(
+        "closed loop settle time mean / max (s)",
+        f"{c['settle_time_s']['mean']:.3f} / {c['settle_time_s']['max']:.3f}",
+    )
+    t.add_row("faults (open / closed)", f"{o['faults']} / {c['faults']}")
+    t.add_row("registration RMS (px)", j["registration"]["rms_px"])
+    t.add_row("registration rotation error (mrad)", j["registration"]["rotation_error_mrad"])
+    t.add_row("registration translation error (um)", j["registration"]["translation_error_um"])
+    ident = j["identified"]
+    if ident is not None:
+        t.add_row(
+            "tool length identified / true (um)",
+            f"{ident['tool_length_um']:.2f} / {ident['true_tool_length_um']:.2f}",
+        )
+        t.add_row(
+            "shaft offset identified / true (um)",
+            f"{ident['shaft_offset_um'][0]:.2f}, {ident['shaft_offset_um'][1]:.2f} / "
+            f"{ident['true_shaft_offset_um'][0]:.2f}, {ident['true_shaft_offset_um'][1]:.2f}",
+        )
+    for loop in ("open_loop", "closed_loop"):
+        t.add_row(
+            f"{loop}: RMS error along the viewing ray / RMS error (truth)",
+            j["along_ray_fraction"][loop]["rms_along_ray_over_rms_total"],
+        )
+    t.add_row("simulated time (s)", result.simulated_s)
+    return t
+
+
+def demo_section(out_dir: Path, rng: np.random.Generator, console: Any) -> Section:
+    """``vitreo demo`` step: the 50-point experiment with the ideal microscope, beside the paper."""
+    cfg = ReachConfig()
+    result = run_reach(cfg, rng)
+    figures = plot_reach(result, out_dir)
+    text = (
+        "50 random targets in {x, y in [-3, 3], z in [10, 12]} mm, open loop (nominal IK, no "
+        "vision) against the microscope position loop (identified tool length and shaft offset, "
+        "backlash lead with a one-sided approach, averaged depth-based correction), same robot and "
+        "targets. The microscope cannot see error along its viewing ray, which is mostly the "
+        "robot's x axis for the eq. (25) pose: see docs/omsr.md."
+    )
+    return Section(
+        "OmSR reach (paper 000, Sec. III-B)",
+        text,
+        [results_table(result), detail_table(result)],
+        figures,
+        "vitreo omsr reach --points 50 --seed 0 --json reach.json --plot plots",
+    )

@@ -66,6 +66,7 @@ class IdealMicroscope:
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self._next_frame = 0
         self._pending: list[tuple[int, PinholeCamera]] = []
+        self._t_next = -math.inf
 
     @property
     def camera(self) -> PinholeCamera:
@@ -76,8 +77,16 @@ class IdealMicroscope:
         """New intrinsics (zoom/focus change), valid from the next exposure."""
         self._camera = camera
 
+    def next_event_s(self) -> float:
+        """Polls before this time return None (no exposure, nothing ready); a simulation may skip
+        them. ``-inf`` until the first poll."""
+        return self._t_next
+
     def reset(self) -> None:
+        """Restart the frame clock at time 0 and drop pending frames."""
         self._next_frame = 0
+        self._pending = []
+        self._t_next = -math.inf
 
     def _frame(self, k: int, camera: PinholeCamera) -> TipObservation:
         t = k / self.rate_hz
@@ -99,6 +108,8 @@ class IdealMicroscope:
         Must be called at least once per frame period for the intrinsics of each exposure to be
         the ones current at that exposure (a zoom applies from the first frame exposed after it).
         """
+        if t_s < self._t_next:  # nothing exposed or ready before the next event (NaN falls through)
+            return None
         if not math.isfinite(t_s):
             raise ValueError(f"poll time must be finite, got {t_s}")
         exposed = math.floor(t_s * self.rate_hz + 1e-9)
@@ -109,6 +120,10 @@ class IdealMicroscope:
         newest: tuple[int, PinholeCamera] | None = None
         while self._pending and self._pending[0][0] <= ready:
             newest = self._pending.pop(0)
+        # the next time anything can happen: the next exposure or the next pending frame ready
+        t_exp = self._next_frame / self.rate_hz
+        t_ready = (self._pending[0][0] / self.rate_hz + self.latency_s) if self._pending else t_exp
+        self._t_next = min(t_exp, t_ready) - 1e-9
         if newest is None:
             return None
         return self._frame(*newest)

@@ -20,6 +20,7 @@ latency can look back at the instant they exposed.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -30,6 +31,7 @@ from pydantic import Field
 from vitreo.config import StrictModel
 from vitreo.devices.protocols import ToolState
 from vitreo.kinematics.omsr import OmsrGeometry, OmsrKinematics
+from vitreo.kinematics.omsr_model import tool_axes
 from vitreo.sim.omsr_drives import DriveParams, JointDrives, default_drive_params
 
 FloatArray = NDArray[np.float64]
@@ -183,6 +185,17 @@ class OmsrRobot:
         self.t_s = self._k * self.dt
         self._hist[self._k % self._n_hist] = tuple(self.drives._load)
 
+    def advance_at_rest(self, n: int) -> None:
+        """Exactly ``n`` calls of :meth:`step` while every drive is at rest on an unchanged
+        setpoint (the drives' update is then the identity), in one call."""
+        if not self.drives.at_rest():
+            raise RuntimeError("advance_at_rest needs every drive at rest")
+        load = tuple(self.drives._load)
+        for _ in range(n):
+            self._k += 1
+            self._hist[self._k % self._n_hist] = load
+        self.t_s = self._k * self.dt
+
     # ------------------------------------------------------------------ ground truth
     def true_joints(self, load: Sequence[float] | None = None) -> tuple[float, float, float, float]:
         """True [Psi, Phi, R, Theta] of the output side (after backlash and zero offsets)."""
@@ -193,13 +206,22 @@ class OmsrRobot:
 
     def _tool_from_load(self, load: Sequence[float]) -> ToolState:
         psi, phi, r, theta = self.true_joints(load)
-        T = self.kinematics.tool_pose([psi, phi, r, theta])
-        R = T[:3, :3]
+        x, y, z = self.kinematics.forward3(psi, phi, r)
+        ax, bx = tool_axes(x, y, z, theta)
+        n = math.sqrt(x * x + y * y + z * z)
+        zx, zy, zz = -x / n, -y / n, -z / n
         ox, oy = self.errors.shaft_offset_m
-        p = T[:3, 3] + R[:, 0] * ox + R[:, 1] * oy
+        T = np.array(
+            [
+                [ax[0], bx[0], zx, x + ox * ax[0] + oy * bx[0]],
+                [ax[1], bx[1], zy, y + ox * ax[1] + oy * bx[1]],
+                [ax[2], bx[2], zz, z + ox * ax[2] + oy * bx[2]],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
         if self._force.any():
-            p = p + R @ (self.errors.compliance_tool @ (R.T @ self._force))
-        T[:3, 3] = p
+            R = T[:3, :3]
+            T[:3, 3] += R @ (self.errors.compliance_tool @ (R.T @ self._force))
         return ToolState(T, float(load[4]))
 
     def true_tool_state(self) -> ToolState:
