@@ -9,12 +9,14 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from vitreo.camera import PinholeCamera
 from vitreo.estimation import registration as reg
 from vitreo.estimation.epnp import solve_epnp
 from vitreo.estimation.registration import register_camera_to_robot
-from vitreo.geometry.se3 import inverse, rotation_distance, se3_exp, se3_log, so3_log
+from vitreo.geometry.se3 import inverse, rotation_distance, se3_exp, se3_log, so3_exp, so3_log
 from vitreo.sim.microscope_scene import load_microscope_scene
 
 SCENES = ["paper", "far"]
@@ -352,3 +354,31 @@ def test_batched_epnp_equals_one_by_one() -> None:
     T_batch = solve_epnp_batch(P, UV, cam)
     for i in range(3):
         np.testing.assert_allclose(T_batch[i], solve_epnp(P[i], UV[i], cam), atol=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    rotvec=st.tuples(*[st.floats(-3.0, 3.0)] * 3),
+    depth_m=st.floats(0.005, 0.5),
+    extent=st.floats(0.05, 0.5),
+    n=st.integers(6, 40),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_exact_data_is_recovered_for_random_poses(
+    rotvec: tuple[float, float, float], depth_m: float, extent: float, n: int, seed: int
+) -> None:
+    # any pose, working distance from 5 mm to 0.5 m, a point cloud of 5-50 % of the depth
+    rng = np.random.default_rng(seed)
+    cam = PinholeCamera.from_intrinsics(2000.0, 2100.0, 960.0, 540.0, 1920, 1080)
+    R = so3_exp(np.array(rotvec))
+    p_cam = rng.uniform(-0.5, 0.5, size=(n, 3)) * extent * depth_m
+    p_cam[:, 2] += depth_m
+    t = rng.uniform(-0.01, 0.01, 3)
+    p = (p_cam - t) @ R  # p_cam = R p + t
+    uv = cam.project(p_cam)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    r = register_camera_to_robot(p, uv, cam)
+    rot, tr = _pose_error(r.T_cam_robot, T)
+    assert rot < 1e-7 and tr < 1e-7 * depth_m
+    assert r.rms_px < 1e-5
