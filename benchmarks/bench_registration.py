@@ -10,6 +10,9 @@ each method, the ratios ours / OpenCV, and the same with 10 % gross outliers. Go
 * solve <= 1 ms for 20 points (``goal_solve_ms``, median on the ``paper`` scene; best of 5
   repeats per trial, the same timing for OpenCV).
 
+Also, on 500 random problems (any rotation, 5-500 mm working distance; 50 with ``--quick``), the
+fraction where our least-squares cost is not above OpenCV's EPnP + LM (``random_poses_*``).
+
 Keys: ``<scene>[_outliers]_<method>_<figure>`` (medians), ``<scene>[_outliers]_ratio_<figure>``
 (ours / opencv), ``goal_*`` thresholds and ``meets_goal_*`` booleans, ``meets_goal``.
 Run: ``vitreo bench --only registration --json benchmarks/results/registration.json``.
@@ -19,8 +22,11 @@ from __future__ import annotations
 
 from typing import Any
 
+import cv2
 import numpy as np
 
+from vitreo.camera import PinholeCamera
+from vitreo.estimation.registration import register_camera_to_robot
 from vitreo.experiments import registration as experiment
 from vitreo.experiments.registration import FIGURE_KEYS, RegistrationConfig
 
@@ -36,6 +42,36 @@ def _medians(config: RegistrationConfig, seeds: int, base_seed: int) -> dict[str
     return {
         m: {k: float(np.median([r.methods[m].figures[k] for r in runs])) for k in FIGURE_KEYS}
         for m in runs[0].methods
+    }
+
+
+def _random_pose_costs(trials: int) -> dict[str, float]:
+    """Ours vs OpenCV EPnP + LM on random problems: who reaches the lower least-squares cost.
+
+    Random rotation, working distance 5-500 mm, a point cloud of 2-50 % of it, 6-40 points,
+    0.5 px noise, a 1920 x 1080 camera. A cost counts as equal within 1e-6 relative.
+    """
+    cam = PinholeCamera.from_intrinsics(2000.0, 2100.0, 960.0, 540.0, 1920, 1080)
+    g = np.random.default_rng(7)
+    not_worse = lower = 0
+    for i in range(trials):
+        rng = np.random.default_rng([7, i])
+        R = cv2.Rodrigues(g.uniform(-3.0, 3.0, 3))[0]
+        depth, extent, n = g.uniform(0.005, 0.5), g.uniform(0.02, 0.5), int(g.integers(6, 41))
+        p_cam = rng.uniform(-0.5, 0.5, size=(n, 3)) * extent * depth
+        p_cam[:, 2] += depth
+        t = rng.uniform(-0.01, 0.01, 3)
+        p = (p_cam - t) @ R
+        uv = cam.project(p_cam) + 0.5 * rng.standard_normal((n, 2))
+        ours = float((register_camera_to_robot(p, uv, cam).residuals_px ** 2).sum())
+        T_cv = experiment.opencv_epnp_lm(p, uv, cam)
+        theirs = float((experiment.reprojection_residuals_px(cam, T_cv, p, uv) ** 2).sum())
+        not_worse += ours <= theirs * (1 + 1e-6)
+        lower += ours * (1 + 1e-6) < theirs
+    return {
+        "random_poses_trials": trials,
+        "random_poses_ours_not_worse_fraction": not_worse / trials,
+        "random_poses_ours_lower_cost_fraction": lower / trials,
     }
 
 
@@ -71,6 +107,7 @@ def run(quick: bool) -> dict[str, Any]:
                     meets[key] = robust_ok and degrades
                 else:
                     out[f"info_{key}_within_goal"] = robust_ok and degrades
+    out.update(_random_pose_costs(50 if quick else 500))
     out["goal_backprojection_ratio"] = GOAL_BACKPROJECTION_RATIO
     out["goal_robust_backprojection_um"] = GOAL_ROBUST_BACKPROJECTION_UM
     out["goal_solve_ms"] = GOAL_SOLVE_MS
