@@ -120,10 +120,10 @@ def test_static_force_against_a_spring_is_the_closed_form_equilibrium_and_capped
 
 def test_contact_hysteresis_between_free_and_contact():
     c = started()
-    assert c.step(DT, P0, force(fz=-0.0025)).mode is Mode.FREE  # below contact_on (3 mN)
-    assert c.step(DT, P0, force(fz=-0.0035)).mode is Mode.CONTACT
-    assert c.step(DT, P0, force(fz=-0.0025)).mode is Mode.CONTACT  # above contact_off (2 mN)
-    assert c.step(DT, P0, force(fz=-0.0015)).mode is Mode.FREE
+    assert c.step(DT, P0, force(fz=-0.0035)).mode is Mode.FREE  # below contact_on (4 mN)
+    assert c.step(DT, P0, force(fz=-0.0045)).mode is Mode.CONTACT
+    assert c.step(DT, P0, force(fz=-0.0035)).mode is Mode.CONTACT  # above contact_off (3 mN)
+    assert c.step(DT, P0, force(fz=-0.0025)).mode is Mode.FREE
 
 
 def test_over_threshold_disconnects_the_master_retreats_and_returns_below_hysteresis():

@@ -134,13 +134,13 @@ def test_mini40_measures_in_its_own_frame_and_reports_in_the_robot_frame():
         if k >= 500:
             vals.append((est.fx, est.fy, est.fz))
     mean = np.mean(vals, axis=0)
-    # within the drift + noise of 1 s (a few mN), well below the 5-10 mN resolution
-    np.testing.assert_allclose(mean, load, atol=2.5e-3)
+    # within the drift of about 1 s and the averaged noise (well below a mN)
+    np.testing.assert_allclose(mean, load, atol=1e-3)
 
 
 def test_mini40_quantises_in_the_sensor_frame_and_holds_between_samples():
     rng = np.random.default_rng(4)
-    sensor = Mini40Sensor(rng, np.eye(4), Mini40Spec(sample_rate_hz=500.0))
+    sensor = Mini40Sensor(rng, np.eye(4), Mini40Spec(sample_rate_hz=500.0, quantization_N=1e-4))
     sensor.set_load(0.0123, 0.0, 0.0)
     s1 = sensor.read(0.010)
     s2 = sensor.read(0.011)  # within the 2 ms sample period: the same sample
@@ -148,8 +148,8 @@ def test_mini40_quantises_in_the_sensor_frame_and_holds_between_samples():
     s3 = sensor.read(0.012)
     assert s3.stamp_s == pytest.approx(0.012)
     for s in (s1, s3):
-        # identity mounting: the measurement is -f_tool; its x must be a multiple of 5 mN
-        assert (-s.fx / 0.005) == pytest.approx(round(-s.fx / 0.005), abs=1e-9)
+        # identity mounting: the measurement is -f_tool; its x must be a multiple of 0.1 mN
+        assert (-s.fx / 1e-4) == pytest.approx(round(-s.fx / 1e-4), abs=1e-6)
 
 
 def test_fbg_reports_the_tip_force_in_the_robot_frame_to_its_resolution():

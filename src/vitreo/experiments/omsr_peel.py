@@ -390,8 +390,7 @@ def plot_trial(on: TrialRecord, off: TrialRecord, config: PeelConfig, out_dir: P
     ac = config.admittance
     ax.axhline(ac.desired_force_N * 1e3, color="tab:orange", ls="--", label="F_d")
     ax.axhline(ac.threshold_force_N * 1e3, color="k", ls=":", label="threshold")
-    top = max(ac.threshold_force_N * 1e3 * 1.5, float(np.max(on.force_true_N)) * 1.2e3)
-    ax.set_ylim(0, min(top, 1.2 * float(np.max(off.force_true_N)) * 1e3 + 10))
+    ax.set_ylim(0, max(ac.threshold_force_N * 1.6e3, float(np.max(on.force_true_N)) * 1.2e3))
     ax.set_ylabel("force (mN)")
     ax.set_xlabel("time (s): ILM peel, then needle insertion")
     ax.legend(loc="upper left", fontsize=8)

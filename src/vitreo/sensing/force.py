@@ -293,15 +293,17 @@ class _NoiseStream:
 class Mini40Spec:
     """An ATI mini40 F/T sensor (calibration SI-20-1) read through a Net F/T / NetBox.
 
-    Defaults (documented physical parameters, docs/compliance.md): resolution 1/200 N in Fx, Fy and
-    1/100 N in Fz (ATI data sheet, SI-20-1, 16-bit DAQ); white noise one third of a resolution step
-    (std); bias drift a random walk of 0.2 mN/sqrt(s) per axis; an unknown initial bias (the
-    phantom's weight of 8 g on +z plus +-20 mN offsets) removed by the tare; sampled at
-    ``sample_rate_hz`` (the NetBox streams up to 7 kHz; 1 kHz here, the control rate).
+    Defaults (documented physical parameters, docs/compliance.md): data-sheet resolution 1/200 N
+    in Fx, Fy and 1/100 N in Fz (SI-20-1), taken as the noise-limited step, so the white noise
+    is a quarter of it (std); the reported value is quantised to the interface's counts
+    (1 uN); bias drift a random walk of 0.2 mN/sqrt(s) per axis; an unknown initial bias
+    (+-20 mN) plus the phantom's weight (8 g, on -z of the sensor), removed by the tare; sampled
+    at ``sample_rate_hz`` (the NetBox streams up to 7 kHz; 1 kHz here, the control rate).
     """
 
     resolution_N: tuple[float, float, float] = (0.005, 0.005, 0.01)
-    noise_std_N: tuple[float, float, float] = (0.005 / 3, 0.005 / 3, 0.01 / 3)
+    noise_std_N: tuple[float, float, float] = (0.005 / 4, 0.005 / 4, 0.01 / 4)
+    quantization_N: float = 1e-6
     drift_N_per_sqrt_s: float = 2e-4
     initial_bias_std_N: float = 0.02
     phantom_weight_N: float = 0.008 * 9.81
@@ -368,11 +370,11 @@ class Mini40Sensor:
         n = self._noise.next3()
         d = self._noise.next3()
         sq = spec.drift_N_per_sqrt_s * math.sqrt(max(dt, 0.0))
+        q = spec.quantization_N
         meas = [0.0, 0.0, 0.0]
         for i in range(3):
             self._bias[i] += sq * d[i]
             v = ps[i] + self._weight_sensor[i] + self._bias[i] + spec.noise_std_N[i] * n[i]
-            q = spec.resolution_N[i]
             meas[i] = round(v / q) * q
         # back to the force on the tool in the robot frame: f_tool = -R_robot_sensor m
         fx = -(R[0][0] * meas[0] + R[0][1] * meas[1] + R[0][2] * meas[2])

@@ -1,0 +1,81 @@
+"""Sec. III-C experiment: statistics helpers against numpy / closed forms, one seeded trial with
+an unsafe push (compliance on: no violation; off: above 60 mN), and the CLI's JSON keys."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from vitreo.cli import app
+from vitreo.experiments.omsr_peel import (
+    count_episodes,
+    force_statistics_mN,
+    load_peel_config,
+    run_trial,
+    trial_rng,
+    trial_summary,
+)
+
+
+def test_force_statistics_against_numpy_and_a_known_mode():
+    rng = np.random.default_rng(0)
+    f = np.concatenate([rng.uniform(0.0, 0.05, 500), np.full(200, 0.0116)])  # N
+    s = force_statistics_mN(f, bin_mN=1.0)
+    assert s["mean"] == pytest.approx(np.mean(f) * 1e3)
+    assert s["median"] == pytest.approx(np.median(f) * 1e3)
+    assert s["std"] == pytest.approx(np.std(f) * 1e3)
+    assert s["max"] == pytest.approx(np.max(f) * 1e3)
+    assert s["mode"] == pytest.approx(11.5)  # centre of the [11, 12) mN bin
+    assert all(np.isnan(v) for v in force_statistics_mN(np.zeros(0)).values())
+
+
+def test_count_episodes():
+    assert count_episodes(np.array([0, 1, 1, 0, 1, 0, 0, 1], bool)) == 3
+    assert count_episodes(np.array([1, 1, 0], bool)) == 1
+    assert count_episodes(np.zeros(5, bool)) == 0
+
+
+def test_one_trial_with_pushes_compliance_prevents_what_position_control_does_not():
+    cfg = load_peel_config()
+    on = run_trial(cfg, trial_rng(2, 0), compliance=True)
+    off = run_trial(cfg, trial_rng(2, 0), compliance=False)
+    s_on, s_off = trial_summary(on, cfg), trial_summary(off, cfg)
+    assert s_on["pushes"] >= 1 and s_on["pushes"] == s_off["pushes"]  # same operator
+    assert s_on["violations"] == 0 and s_on["max_true_force_mN"] < 60.0
+    assert s_off["violations"] >= 1 and s_off["max_true_force_mN"] > 60.0
+    assert s_on["membrane"] in ("released", "detached") and s_on["punctured"]
+    assert s_on["faults"] == []
+    # the adjustment happens only with the loop on, and it is what limited the force
+    assert s_on["max_adjustment_um"] > 10.0 and s_off["max_adjustment_um"] == 0.0
+    # the mini40 saw the contact: peel forces of the paper's order (tens of mN)
+    assert 5.0 < s_on["force_mN"]["median"] < 40.0
+
+
+def test_cli_peel_writes_the_json_the_issue_asks_for(tmp_path):
+    out = tmp_path / "peel.json"
+    plots = tmp_path / "plots"
+    res = CliRunner().invoke(
+        app,
+        ["omsr", "peel", "--trials", "1", "--seed", "2", "--json", str(out), "--plot", str(plots)],
+    )
+    assert res.exit_code == 0, res.output
+    data = json.loads(out.read_text())
+    for arm in ("compliance", "no_compliance"):
+        d = data[arm]
+        assert set(d["force_mN"]) == {"mean", "mode", "median", "std", "max"}
+        assert set(d["tracking_error_um"]) == {"mean", "max"}
+        assert isinstance(d["violations"], int)
+        assert d["max_adjustment_um"] >= 0.0
+        assert len(d["trials"]) == 1
+    assert data["compliance"]["violations"] == 0 and data["no_compliance"]["violations"] >= 1
+    assert (plots / "omsr_peel_trial.png").stat().st_size > 10_000
+
+
+def test_cli_rejects_a_bad_configuration(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[admittance]\ndesired_force_N = 0.08\n")
+    res = CliRunner().invoke(app, ["omsr", "peel", "--trials", "1", "--config", str(bad)])
+    assert res.exit_code == 2 and "threshold_force_N" in res.output
