@@ -29,7 +29,7 @@ def small() -> omsr_reach.ReachResult:
 def test_json_has_the_issue_keys_and_closed_loop_beats_open_loop(small) -> None:
     j = small.to_json()
     for loop in ("open_loop", "closed_loop"):
-        assert KEYS <= set(j[loop])
+        assert set(j[loop]) >= KEYS
         for k in KEYS - {"settle_time_s"}:
             assert set(j[loop][k]) == {"x", "y", "z"}
         assert set(j[loop]["settle_time_s"]) == {"mean", "max"}
@@ -100,7 +100,7 @@ def test_cli_writes_json_and_plots(tmp_path: Path) -> None:
     )
     assert res.exit_code == 0, res.output
     j = json.loads(out.read_text())
-    assert KEYS <= set(j["open_loop"]) and KEYS <= set(j["closed_loop"])
+    assert set(j["open_loop"]) >= KEYS and set(j["closed_loop"]) >= KEYS
     assert (tmp_path / "omsr_reach_3d.png").stat().st_size > 1000
     bad = CliRunner().invoke(app, ["omsr", "reach", "--vision", "magic"])
     assert bad.exit_code == 2
