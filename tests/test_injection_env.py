@@ -122,3 +122,17 @@ def test_schedule_parsing_and_z_rotation_refused(env):
             EyeRotationEvent.parse(bad)
     with pytest.raises(ValueError, match="X and Y only"):
         env.reset(np.random.default_rng(0), schedule=[EyeRotationEvent.parse("5:0,0,2")])
+
+
+def test_bench_preset_servo_saturates_at_its_physical_range():
+    from vitreo.config import load_packaged_model
+    from vitreo.experiments.injection import NavigationConfig
+
+    nav = load_packaged_model(NavigationConfig, "injection", "bench.toml")
+    assert nav.env.scene.servo.range_deg == 4.4
+    e = InjectionEnv(nav.env.model_copy(update={"features": "analytic"}))
+    e.reset(np.random.default_rng(0), schedule=[EyeRotationEvent.parse("0:5,-5,0")])
+    for _ in range(60):
+        e.apply(np.eye(4))
+    np.testing.assert_allclose(np.degrees(e.eye_rotation[:2]), [4.4, -4.4], atol=0.01)
+    assert not e.aborted

@@ -135,7 +135,7 @@ class ServoConfig(StrictModel):
 
     ``range_deg`` is the actuator's command range. The simulation of the paper rotates the eye
     directly by 5 deg, so the default range covers that; the bench servo of Sec. 3.2 has
-    +-4.4 deg (``configs/scenes/intravitreal_bench.toml``). A measured rotation beyond
+    +-4.4 deg (``vitreo/configs/injection/bench.toml``). A measured rotation beyond
     ``abort_deg`` about either axis aborts the procedure.
     """
 
