@@ -1,0 +1,60 @@
+"""Benchmark ``omsr_reach`` (issue 3): simulated seconds per wall second of the Sec. III-B run.
+
+The whole 50-point experiment of ``vitreo omsr reach`` (20-pose start-up registration and
+identification, open loop, closed loop; 1 kHz drives and controller, 60 Hz microscope), seed 0:
+``real_time_factor`` = simulated time / wall time; goal >= 100. ``--quick``: 10 points.
+
+Peer in the same run: the same experiment with the quiescent shortcut disabled (every 1 kHz tick
+stepped one by one; the results are bit-identical, see ``tests/test_omsr_reach.py``):
+``peer_real_time_factor`` and the ratio ours / peer.
+
+Run: ``vitreo bench --only omsr_reach --json benchmarks/results/omsr_reach.json``. The machine is
+shared: absolute figures vary with its load; the ratio is the comparable number.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from vitreo.experiments import omsr_reach
+from vitreo.experiments.omsr_reach import ReachConfig, run_reach
+
+NAME = "omsr_reach"
+GOAL_REAL_TIME_FACTOR = 100.0
+
+
+def _timed(cfg: ReachConfig, skip: bool) -> tuple[float, float]:
+    orig = omsr_reach._World.__init__
+
+    def init(self, *a, **k):  # type: ignore[no-untyped-def]
+        orig(self, *a, **k)
+        self.skip_quiescent = skip
+
+    omsr_reach._World.__init__ = init  # type: ignore[method-assign]
+    try:
+        t0 = time.perf_counter()
+        res = run_reach(cfg, np.random.default_rng(0))
+        wall = time.perf_counter() - t0
+    finally:
+        omsr_reach._World.__init__ = orig  # type: ignore[method-assign]
+    return res.simulated_s, wall
+
+
+def run(quick: bool) -> dict[str, Any]:
+    cfg = ReachConfig(points=10 if quick else 50)
+    sim, wall = _timed(cfg, True)
+    psim, pwall = _timed(cfg, False)
+    rtf, prtf = sim / wall, psim / pwall
+    return {
+        "points": cfg.points,
+        "simulated_s": sim,
+        "wall_s": wall,
+        "real_time_factor": rtf,
+        "peer_real_time_factor": prtf,
+        "ratio_ours_over_peer": rtf / prtf,
+        "goal_real_time_factor": GOAL_REAL_TIME_FACTOR,
+        "meets_goal": rtf >= GOAL_REAL_TIME_FACTOR,
+    }
