@@ -1,0 +1,210 @@
+"""Training of the visual mapping model (paper 001, Sec. 2.2): AdaBelief, two learning-rate stages.
+
+The paper trains with AdaBelief (``pytorch_optimizer.AdaBelief``) at lr 1e-3 for 700 epochs and
+1e-4 for 300. Training is deterministic for a seed: the seed drives the weight initialisation, the
+RBF centre choice, the validation split and the batch order, torch runs with deterministic
+algorithms and a fixed, small number of threads (2 or fewer; the machine is shared).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from pydantic import Field
+from pytorch_optimizer import AdaBelief
+
+from vitreo.config import StrictModel
+from vitreo.learning.dataset import TripletDataset
+from vitreo.learning.loss import absolute_loss, quaternion_angle, relative_loss
+from vitreo.learning.network import NetworkConfig, build_network
+
+FloatArray = NDArray[np.float64]
+
+
+class TrainingConfig(StrictModel):
+    """Optimisation settings (defaults: paper scale).
+
+    Attributes:
+        epochs_high_lr, epochs_low_lr: epochs at ``lr_high`` then at ``lr_low`` (paper: 700, 300).
+        lr_high, lr_low: learning rates (paper: 1e-3, 1e-4).
+        batch_size: triples per AdaBelief step.
+        loss: "relative" (eq. 3, the paper's) or "absolute" (eq. 2, the "w/o proposed loss"
+            ablation).
+        alpha, beta: weights of the translation and rotation terms (paper: 1, 1).
+        floor_fraction: floor of the eq. (3) denominators, as a fraction of the median size of
+            the non-zero motions in the data set (translation and rotation separately).
+        validation_fraction: share of triples held out for the validation curve.
+        threads: torch CPU threads (at most 2; 1 by default: with the 2 cores shared, a second
+            thread made an AdaBelief step 40x slower in a measurement, 2.8 vs 108 ms).
+        seed: seed of everything random in training.
+    """
+
+    epochs_high_lr: int = Field(700, ge=0, le=100_000)
+    epochs_low_lr: int = Field(300, ge=0, le=100_000)
+    lr_high: float = Field(1e-3, gt=0.0, le=1.0)
+    lr_low: float = Field(1e-4, gt=0.0, le=1.0)
+    batch_size: int = Field(256, ge=1, le=1_000_000)
+    loss: Literal["relative", "absolute"] = "relative"
+    alpha: float = Field(1.0, ge=0.0)
+    beta: float = Field(1.0, ge=0.0)
+    floor_fraction: float = Field(0.05, gt=0.0, le=10.0)
+    validation_fraction: float = Field(0.1, ge=0.0, lt=1.0)
+    threads: int = Field(1, ge=1, le=2)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """Input and output scaling stored with the model.
+
+    Attributes:
+        feature_mean, feature_std: (F,) feature normalisation ``z = (s - mean) / std``.
+        translation_scale_m: the network's translation output times this is metres.
+    """
+
+    feature_mean: FloatArray
+    feature_std: FloatArray
+    translation_scale_m: float
+
+
+@dataclass
+class History:
+    """Per-epoch curves: loss (train, validation), validation median errors (m, rad), lr."""
+
+    epoch: list[int] = field(default_factory=list)
+    train_loss: list[float] = field(default_factory=list)
+    val_loss: list[float] = field(default_factory=list)
+    val_translation_error_m: list[float] = field(default_factory=list)
+    val_rotation_error_rad: list[float] = field(default_factory=list)
+    lr: list[float] = field(default_factory=list)
+
+
+@dataclass
+class TrainedModel:
+    """A trained network with everything needed to use and to check it."""
+
+    network: torch.nn.Module
+    network_config: NetworkConfig
+    training_config: TrainingConfig
+    normalisation: Normalisation
+    data_hash: str
+    history: History
+
+
+def fit_normalisation(data: TripletDataset) -> Normalisation:
+    """Feature mean/std over both inputs; translation scale = RMS non-zero translation (m)."""
+    s = np.concatenate([data.s_target, data.s_current])
+    mean = s.mean(axis=0)
+    std = s.std(axis=0)
+    std = np.where(std > 1e-12 * (1.0 + np.abs(mean)), std, 1.0)
+    t = np.linalg.norm(data.dr[:, :3], axis=1)
+    nonzero = t[t > 0.0]
+    scale = float(np.sqrt(np.mean(nonzero**2))) if nonzero.size else 1.0
+    return Normalisation(mean, std, scale)
+
+
+def _tensors(
+    data: TripletDataset, norm: Normalisation
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    zt = torch.as_tensor(
+        (data.s_target - norm.feature_mean) / norm.feature_std, dtype=torch.float32
+    )
+    zc = torch.as_tensor(
+        (data.s_current - norm.feature_mean) / norm.feature_std, dtype=torch.float32
+    )
+    dr = data.dr.copy()
+    dr[:, :3] /= norm.translation_scale_m
+    return zt, zc, torch.as_tensor(dr, dtype=torch.float32)
+
+
+def _floors(dr: torch.Tensor, fraction: float) -> tuple[float, float]:
+    t = dr[:, :3].norm(dim=1)
+    identity = torch.zeros_like(dr[:, 3:])
+    identity[:, 0] = 1.0
+    r = quaternion_angle(dr[:, 3:], identity)
+    t_med = float(t[t > 1e-9].median()) if bool((t > 1e-9).any()) else 1.0
+    r_med = float(r[r > 1e-6].median()) if bool((r > 1e-6).any()) else 1.0
+    return fraction * t_med, fraction * r_med
+
+
+EpochCallback = Callable[[int, int, float, float], None]
+
+
+def train_mapping_model(
+    data: TripletDataset,
+    network_config: NetworkConfig,
+    training: TrainingConfig,
+    on_epoch: EpochCallback | None = None,
+) -> TrainedModel:
+    """Train the network on the triples; ``on_epoch(epoch, total, train_loss, val_loss)``.
+
+    Raises ``ValueError`` when the data's feature size differs from ``network_config``.
+    """
+    if data.n_features != network_config.n_features:
+        raise ValueError(
+            f"data set has {data.n_features} features, network expects {network_config.n_features}"
+        )
+    torch.set_num_threads(training.threads)
+    torch.use_deterministic_algorithms(True)
+    torch.manual_seed(training.seed)
+    gen = torch.Generator().manual_seed(training.seed)
+
+    norm = fit_normalisation(data)
+    zt, zc, dr = _tensors(data, norm)
+    n = zt.shape[0]
+    perm = torch.randperm(n, generator=gen)
+    n_val = round(training.validation_fraction * n) if n > 10 else 0
+    val_idx, train_idx = perm[:n_val], perm[n_val:]
+    floor_t, floor_r = _floors(dr[train_idx], training.floor_fraction)
+
+    net = build_network(network_config)
+    net.init_from_data(torch.cat([zt[train_idx], zc[train_idx]]), gen)
+    opt = AdaBelief(net.parameters(), lr=training.lr_high)
+
+    def loss_fn(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        if training.loss == "relative":
+            return relative_loss(pred, target, floor_t, floor_r, training.alpha, training.beta)
+        return absolute_loss(pred, target, training.alpha, training.beta)
+
+    history = History()
+    total = training.epochs_high_lr + training.epochs_low_lr
+    for epoch in range(total):
+        lr = training.lr_high if epoch < training.epochs_high_lr else training.lr_low
+        for group in opt.param_groups:
+            group["lr"] = lr
+        net.train()
+        order = train_idx[torch.randperm(train_idx.shape[0], generator=gen)]
+        running, batches = 0.0, 0
+        for start in range(0, order.shape[0], training.batch_size):
+            b = order[start : start + training.batch_size]
+            opt.zero_grad()
+            loss = loss_fn(net(zt[b], zc[b]), dr[b])
+            loss.backward()
+            opt.step()
+            running += float(loss.detach())
+            batches += 1
+        train_loss = running / max(batches, 1)
+        val_loss, val_t, val_r = float("nan"), float("nan"), float("nan")
+        if n_val:
+            net.eval()
+            with torch.no_grad():
+                pred = net(zt[val_idx], zc[val_idx])
+                val_loss = float(loss_fn(pred, dr[val_idx]))
+                e_t = (pred[:, :3] - dr[val_idx, :3]).norm(dim=1) * norm.translation_scale_m
+                e_r = quaternion_angle(pred[:, 3:], dr[val_idx, 3:])
+                val_t, val_r = float(e_t.median()), float(e_r.median())
+        history.epoch.append(epoch + 1)
+        history.train_loss.append(train_loss)
+        history.val_loss.append(val_loss)
+        history.val_translation_error_m.append(val_t)
+        history.val_rotation_error_rad.append(val_r)
+        history.lr.append(lr)
+        if on_epoch is not None:
+            on_epoch(epoch + 1, total, train_loss, val_loss)
+    net.eval()
+    return TrainedModel(net, network_config, training, norm, data.data_hash, history)
