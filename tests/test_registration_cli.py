@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 from vitreo.cli import app
 from vitreo.experiments.registration import (
     FIGURE_KEYS,
+    FIGURE_LABELS,
     RegistrationConfig,
     backprojection_errors_m,
     demo_section,
@@ -115,6 +116,8 @@ def test_calibrate_accepts_a_scene_path_and_rejects_bad_input(tmp_path: Path) ->
 def test_demo_section_writes_a_figure_and_tables(tmp_path: Path) -> None:
     section = demo_section(tmp_path, np.random.default_rng(6), Console(quiet=True))
     assert section.figures and all(f.exists() and f.stat().st_size > 0 for f in section.figures)
-    methods = {row[0] for t in section.tables for row in t.rows}
+    methods = {c for t in section.tables for c in t.columns}
     assert {"ours", "opencv", "ours_plain", "opencv_plain"} <= methods
+    figures = {row[0] for t in section.tables for row in t.rows}
+    assert set(FIGURE_LABELS.values()) <= figures
     assert "vitreo calibrate" in section.command

@@ -49,6 +49,15 @@ FIGURE_KEYS = (
     "reprojection_rms_px",
     "solve_ms",
 )
+#: Short row labels of the figures in tables (the JSON keys stay :data:`FIGURE_KEYS`).
+FIGURE_LABELS = {
+    "rotation_error_deg": "rotation error (deg)",
+    "translation_error_um": "translation error (um)",
+    "backprojection_error_um_mean": "back-projection mean (um)",
+    "backprojection_error_um_max": "back-projection max (um)",
+    "reprojection_rms_px": "reprojection RMS (px)",
+    "solve_ms": "solve (ms)",
+}
 
 
 class RegistrationConfig(StrictModel):
@@ -260,10 +269,10 @@ def run(config: RegistrationConfig, rng: np.random.Generator) -> Result:
 
 
 def figures_table(title: str, figures: dict[str, dict[str, float]], caption: str = "") -> Table:
-    """A table with one row per method and one column per figure."""
-    table = Table(title, ["method", *FIGURE_KEYS], caption=caption)
-    for name, fig in figures.items():
-        table.add_row(name, *(fig[k] for k in FIGURE_KEYS))
+    """A table with one row per figure and one column per method (fits a terminal)."""
+    table = Table(title, ["figure", *figures], caption=caption)
+    for k in FIGURE_KEYS:
+        table.add_row(FIGURE_LABELS[k], *(fig[k] for fig in figures.values()))
     return table
 
 
