@@ -382,3 +382,11 @@ def test_exact_data_is_recovered_for_random_poses(
     rot, tr = _pose_error(r.T_cam_robot, T)
     assert rot < 1e-7 and tr < 1e-7 * depth_m
     assert r.rms_px < 1e-5
+
+
+def test_left_update_equals_se3_exp() -> None:
+    rng = np.random.default_rng(50)
+    T = se3_exp(rng.standard_normal(6))
+    for scale in (1e-12, 1e-6, 1e-2, 1.0, 3.0):
+        d = scale * rng.standard_normal(6)
+        np.testing.assert_allclose(reg.left_update(d, T), se3_exp(d) @ T, atol=1e-12)

@@ -210,6 +210,31 @@ def pose_jacobian(K: FloatArray, p_cam: FloatArray) -> FloatArray:
     return J
 
 
+def left_update(delta: FloatArray, T: FloatArray) -> FloatArray:
+    """``exp(delta^) @ T`` for a twist ``delta = [rho, phi]`` (6,) and a transform (4, 4).
+
+    The closed form of :func:`vitreo.geometry.se3.se3_exp` (tested equal) with the rotation and
+    the left Jacobian sharing ``phi^`` and ``phi^ phi^``: it runs in every LM step.
+    """
+    rho, phi = delta[:3], delta[3:]
+    theta2 = float(phi @ phi)
+    W = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
+    W2 = W @ W
+    if theta2 < 1e-16:
+        a, b, c = 1.0, 0.5, 1.0 / 6.0
+    else:
+        theta = math.sqrt(theta2)
+        a = math.sin(theta) / theta
+        b = (1.0 - math.cos(theta)) / theta2
+        c = (theta - math.sin(theta)) / (theta2 * theta)
+    R = np.eye(3) + a * W + b * W2
+    out = np.empty((4, 4))
+    out[:3, :3] = R @ T[:3, :3]
+    out[:3, 3] = R @ T[:3, 3] + (rho + b * (W @ rho) + c * (W2 @ rho))
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
+
+
 def robust_weights(norms_px: FloatArray, loss: str, scale_px: float) -> FloatArray:
     """IRLS weights ``rho'(s) / s`` of the per-point residual norms ``s`` (px). (N,) -> (N,)."""
     if loss == "l2":
@@ -314,15 +339,15 @@ def _lm_pose(
             converged = True
             break
         w = robust_weights(norms, loss, scale_px)
-        J = pose_jacobian(camera.K, p @ T[:3, :3].T + T[:3, 3])  # (N, 2, 6)
-        Jw = J * w[:, None, None]
-        H = np.einsum("nai,naj->ij", Jw, J)
-        g = np.einsum("nai,na->i", Jw, r)
+        J = pose_jacobian(camera.K, p @ T[:3, :3].T + T[:3, 3]).reshape(-1, 6)  # (2N, 6)
+        Jw_t = J.T if loss == "l2" else J.T * np.repeat(w, 2)
+        H = Jw_t @ J
+        g = Jw_t @ r.ravel()
         d = np.diag(H).copy()
         step_taken = False
         while lam < 1e12:
             delta = np.linalg.solve(H + lam * np.diag(d), -g)
-            T_new = se3_exp(delta) @ T
+            T_new = left_update(delta, T)
             z = p @ T_new[2, :3] + T_new[2, 3]
             if np.all(z > 0):
                 r_new = _residuals(T_new, p, uv, K)
@@ -613,7 +638,8 @@ def register_camera_to_robot(
     rms = float(np.sqrt(np.mean(res[inliers] ** 2))) if n_in else math.inf
     J = pose_jacobian(camera.K, p_eval @ T[:3, :3].T + T[:3, 3])
     if not refine_points:
-        H = np.einsum("nai,naj->ij", J * weights[:, None, None], J)
+        Jf = J.reshape(-1, 6)
+        H = (Jf.T * np.repeat(weights, 2)) @ Jf
         dof = max(2.0 * float(weights.sum()) - 6.0, 1.0)
         s2 = float((weights * res * res).sum()) / dof
         covariance = s2 * _inverse(H)
