@@ -35,7 +35,11 @@ With ``enabled=False`` the controller is the position loop alone (setpoint = ref
 loop, no threshold): the "compliance off" comparison of the experiment.
 
 Outputs are bounded: ``|dP_i| <= max_offset``, ``|dP'_i| <= max_offset_speed``, the setpoint moves
-at most ``max_setpoint_speed * dt`` per tick and stays inside the workspace box.
+at most ``max_setpoint_speed * dt`` per tick and stays inside the workspace box, and in firm contact
+(F >= ``approach_limit_force``) its speed into the tissue (along -f) is at most
+``max_contact_approach_speed``: the drives lag the setpoint (backlash, finite bandwidth), and a fast
+push would otherwise overshoot before the retreat takes effect. When a bound cuts the setpoint, dP
+is reset to ``setpoint - p_ref`` (anti-windup).
 """
 
 from __future__ import annotations

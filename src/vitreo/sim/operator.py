@@ -15,8 +15,6 @@ pushes ``push_depth`` deeper along the surface normal during the contact phase.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
@@ -145,9 +143,3 @@ def peel_and_insertion_path(
     tool = ["forceps" if ti < t_change else "needle" for ti in t.tolist()]
     path = OperatorPath(t, x_master, grip, np.zeros(t.size, bool), tool, push_mask)
     return path, hover1, t_change
-
-
-def path_duration_s(config: OperatorConfig | None = None) -> float:
-    """Duration (s) of one trial's path for this configuration."""
-    c = config if config is not None else OperatorConfig()
-    return 7.6 + c.pull_duration_s + 0.2 + math.ulp(1.0)
