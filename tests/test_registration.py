@@ -390,3 +390,25 @@ def test_left_update_equals_se3_exp() -> None:
     for scale in (1e-12, 1e-6, 1e-2, 1.0, 3.0):
         d = scale * rng.standard_normal(6)
         np.testing.assert_allclose(reg.left_update(d, T), se3_exp(d) @ T, atol=1e-12)
+
+
+def test_robust_loss_with_point_refinement() -> None:
+    scene = load_microscope_scene("far")
+    cam, T = scene.camera(), scene.T_cam_robot()
+    rng = np.random.default_rng(60)
+    p_true = scene.sample_points(30, rng)
+    uv = cam.project_points(T, p_true) + 0.3 * rng.standard_normal((30, 2))
+    bad = rng.choice(30, 3, replace=False)
+    uv[bad] = rng.uniform(0, cam.height, size=(3, 2))
+    p_kin = p_true + 10e-6 * rng.standard_normal(p_true.shape)
+    r = register_camera_to_robot(
+        p_kin, uv, cam, loss="cauchy", refine_points=True, point_prior_m=10e-6, pixel_noise_px=0.3
+    )
+    assert not r.inlier_mask[bad].any() and r.inlier_mask.sum() >= 26
+    good = r.inlier_mask
+    # the inliers' refined points moved toward the truth; the outliers' barely moved
+    err_before = np.linalg.norm(p_kin - p_true, axis=1)
+    err_after = np.linalg.norm(r.refined_p_robot - p_true, axis=1)
+    assert err_after[good].mean() < 0.9 * err_before[good].mean()
+    assert np.linalg.norm(r.refined_p_robot[bad] - p_kin[bad], axis=1).max() < 5 * 10e-6
+    assert _pose_error(r.T_cam_robot, T)[0] < np.radians(0.1)
