@@ -9,10 +9,10 @@ One :class:`TeleopMapping` per session, stepped at the control rate (1 kHz)::
 Mapping: ``p_ref = p_robot_anchor + s * R_robot_master (p_master - p_master_anchor)``, then a
 Butterworth low-pass (the tremor filter; 3 Hz, 2nd order: physiological tremor at 8-12 Hz is
 attenuated by 17-24 dB, 21 dB at 10 Hz, while voluntary motion below 1 Hz passes; 82 ms delay).
-The clutch button freezes the reference; on release the anchors are re-taken so the robot does not jump. Force feedback renders
-``gain * R_master_robot f_on_tool``, plus the alert force (1.5 N in paper 000) along the force
-direction when the compliance controller is over its threshold; the total is clipped to
-``max_force_N``.
+The clutch button freezes the reference; on release the anchors are re-taken so the robot does
+not jump. Force feedback renders ``gain * R_master_robot f_on_tool``, plus the alert force (1.5 N
+in paper 000) along the force direction when the compliance controller is over its threshold; the
+total is clipped to ``max_force_N``.
 """
 
 from __future__ import annotations
