@@ -289,6 +289,7 @@ def summarise(records: list[TrialRecord], config: PeelConfig) -> dict[str, objec
     ac = config.admittance
     dt = 1.0 / config.control_rate_hz
     per = [trial_summary(r, config) for r in records]
+    calm = [r for r in records if not r.push.any()]
     f = np.concatenate(
         [r.force_meas_N[r.peel & (r.force_meas_N > ac.contact_on_N)] for r in records]
     )
@@ -304,8 +305,8 @@ def summarise(records: list[TrialRecord], config: PeelConfig) -> dict[str, objec
             sum(np.count_nonzero(r.force_true_N > ac.desired_force_N) for r in records) * dt
         ),
         "max_adjustment_um": float(max(r.offset_m.max() for r in records) * 1e6),
-        "max_adjustment_without_push_um": float(
-            max((r.offset_m.max() for r in records if not r.push.any()), default=float("nan")) * 1e6
+        "max_adjustment_without_push_um": (
+            float(max(r.offset_m.max() for r in calm) * 1e6) if calm else None
         ),
         "tracking_error_um": {
             "mean": float(err.mean() * 1e6) if err.size else float("nan"),
