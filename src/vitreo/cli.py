@@ -27,7 +27,16 @@ app = typer.Typer(
 )
 
 #: Modules under vitreo.commands whose ``register(app)`` adds their commands.
-COMMAND_MODULES: list[str] = ["omsr", "ibvs", "calibrate", "ibvs_run", "omsr_reach", "omsr_peel"]
+COMMAND_MODULES: list[str] = [
+    "omsr",
+    "ibvs",
+    "calibrate",
+    "ibvs_run",
+    "omsr_reach",
+    "omsr_peel",
+    "ibvs_train",
+    "ibvs_tables",
+]
 
 
 def _version_callback(value: bool) -> None:

@@ -45,6 +45,7 @@ from vitreo.control.sliding_mode import (
     robust_tune,
 )
 from vitreo.control.sysid import FirstOrderModel, fit_first_order
+from vitreo.experiments.injection import NavigationContext
 from vitreo.geometry.se3 import se3_log
 from vitreo.learning.checkpoint import load_checkpoint, save_checkpoint
 from vitreo.learning.dataset import (
@@ -227,7 +228,7 @@ class ServoTuningConfig(StrictModel):
     sysid_feature: int = Field(0, ge=0, lt=N_FEATURES)
     sysid_edge: int = Field(100, ge=0)
     per_feature_model: bool = False
-    pole: Literal["fitted", "integrator"] = "fitted"
+    pole: Literal["fitted", "integrator"] = "integrator"
     saturation: Literal["vector", "elementwise"] = "vector"
     horizon: int = Field(50, ge=1, le=10_000)
     q: float = Field(1.0, ge=0.0)
@@ -445,3 +446,19 @@ def shipped_config() -> IbvsModelConfig:
 def shipped_model() -> NetworkDisplacementModel:
     """The shipped network as a displacement model (loaded once per process)."""
     return NetworkDisplacementModel(load_checkpoint(shipped_checkpoint_path(), N_FEATURES))
+
+
+@cache
+def shipped_design(seed: int = 0) -> SmcDesign:
+    """System identification + min-max tuning of the shipped model (default tuning, seeded)."""
+    return identify_and_tune(
+        shipped_model(), shipped_config(), ServoTuningConfig(), np.random.default_rng(seed)
+    )
+
+
+def shipped_navigator(context: NavigationContext, law: FeatureLawName) -> LearnedNavigator:
+    """The registry's "p" / "smc": shipped checkpoint, default tuning, target = final node."""
+    design = shipped_design() if law == "smc" else None
+    return make_navigator(
+        shipped_model(), law, context.node_targets[-1], ServoTuningConfig(), design
+    )

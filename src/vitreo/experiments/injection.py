@@ -94,6 +94,24 @@ def feature_scale(dense_targets: FloatArray, floor: float = 1e-3) -> FloatArray:
 CONTROLLERS: dict[str, ControllerFactory] = {"classical": make_classical}
 
 
+def _make_learned_p(context: NavigationContext) -> NavigationController:
+    """Issue 7: eq. (1) with the shipped RBF Siamese network and the proportional law (0.12)."""
+    from vitreo.experiments.ibvs_learned import shipped_navigator
+
+    return shipped_navigator(context, "p")
+
+
+def _make_learned_smc(context: NavigationContext) -> NavigationController:
+    """Issue 7: eq. (1) with the shipped network and the min-max tuned quasi-SMC."""
+    from vitreo.experiments.ibvs_learned import shipped_navigator
+
+    return shipped_navigator(context, "smc")
+
+
+CONTROLLERS["p"] = _make_learned_p
+CONTROLLERS["smc"] = _make_learned_smc
+
+
 class NavigationConfig(StrictModel):
     """One navigation run."""
 
@@ -125,15 +143,17 @@ class NavigationResult:
 
 def run_navigation(
     config: NavigationConfig,
-    controller: str,
+    controller: str | ControllerFactory,
     rng: np.random.Generator,
     schedule: list[EyeRotationEvent] | tuple[EyeRotationEvent, ...] = (),
     progress: Callable[[int], None] | None = None,
     frame_sink: Callable[[NDArray[np.uint8], NDArray[np.uint8]], None] | None = None,
 ) -> NavigationResult:
-    """Run the whole navigation with controller ``controller`` (a key of :data:`CONTROLLERS`)."""
-    if controller not in CONTROLLERS:
+    """Run the whole navigation with controller ``controller`` (a key of :data:`CONTROLLERS`, or
+    a factory itself, as the Tables 2-4 experiments pass their own trained models)."""
+    if isinstance(controller, str) and controller not in CONTROLLERS:
         raise ValueError(f"unknown controller {controller!r}; known: {sorted(CONTROLLERS)}")
+    factory = CONTROLLERS[controller] if isinstance(controller, str) else controller
     env = InjectionEnv(config.env)
     try:
         path0 = env.reference_path(np.zeros(3))
@@ -148,7 +168,7 @@ def run_navigation(
         T_start = path0.nodes[config.start_node] @ _random_start_offset(env, rng)
         env.reset(rng, T_start, schedule=tuple(schedule))
         ctx = NavigationContext(env, path0, node_targets, dense_targets, rng, config.start_node)
-        ctrl = CONTROLLERS[controller](ctx)
+        ctrl = factory(ctx)
         ctrl.reset()
         dt = env.config.control_period_s
         feats = []

@@ -1,0 +1,73 @@
+"""``vitreo ibvs train``: sample the data set, train the visual mapping model, write a checkpoint."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from vitreo.commands.ibvs import ibvs_app
+from vitreo.config import ConfigError
+
+console = Console()
+
+
+@ibvs_app.command("train")
+def train(
+    config: Annotated[Path, typer.Option(help="Training configuration (TOML, IbvsModelConfig).")],
+    out: Annotated[Path, typer.Option(help="Folder for model.pt, loss.csv, loss.png.")],
+    seed: Annotated[
+        int | None, typer.Option(help="Overrides sampling.seed and training.seed when given.")
+    ] = None,
+    cache: Annotated[
+        Path | None, typer.Option(help="Data-set cache folder (default: OUT/data).")
+    ] = None,
+) -> None:
+    """Train the RBF Siamese mapping network (paper 001, Sec. 2.2) and save its checkpoint."""
+    from vitreo.config import load_toml_model
+    from vitreo.experiments.ibvs_learned import IbvsModelConfig, train_from_config
+
+    try:
+        cfg = load_toml_model(IbvsModelConfig, config)
+    except ConfigError as err:
+        console.print(f"[red]{err}")
+        raise typer.Exit(2) from None
+    if seed is not None:
+        cfg = cfg.model_copy(
+            update={
+                "sampling": cfg.sampling.model_copy(update={"seed": seed}),
+                "training": cfg.training.model_copy(update={"seed": seed}),
+            }
+        )
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=console) as progress:
+        model, ckpt = train_from_config(cfg, out, cache or out / "data", progress)
+    h = model.history
+    table = Table(title="vitreo ibvs train")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    table.add_row("epochs", str(len(h.epoch)))
+    table.add_row("final train loss", f"{h.train_loss[-1]:.4g}" if h.epoch else "–")
+    table.add_row("final validation loss", f"{h.val_loss[-1]:.4g}" if h.epoch else "–")
+    if h.epoch:
+        table.add_row("validation median translation error (um)",
+                      f"{h.val_translation_error_m[-1] * 1e6:.3g}")  # fmt: skip
+        table.add_row("validation median rotation error (mrad)",
+                      f"{h.val_rotation_error_rad[-1] * 1e3:.3g}")  # fmt: skip
+    table.add_row("data hash", model.data_hash[:16])
+    console.print(table)
+    console.print(f"[green]checkpoint written to {ckpt}")
+
+
+def register(app: typer.Typer) -> None:
+    """Commands are attached to ``ibvs_app`` at import; nothing else to do."""
