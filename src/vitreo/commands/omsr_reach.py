@@ -25,6 +25,9 @@ def reach(
     ] = None,
     plot: Annotated[Path | None, typer.Option(help="Folder for the Fig. 5-like PNGs.")] = None,
     vision: Annotated[str, typer.Option(help="Microscope: 'ideal' or 'rendered'.")] = "ideal",
+    identify: Annotated[
+        bool, typer.Option(help="Identify tool length and shaft offset at start-up (ours).")
+    ] = True,
 ) -> None:
     """Reach random targets open loop and with the microscope position loop (Sec. III-B)."""
     from vitreo.experiments.omsr_reach import (
@@ -41,7 +44,7 @@ def reach(
     if points < 1:
         console.print(f"[red]--points must be >= 1, got {points}")
         raise typer.Exit(2)
-    cfg = ReachConfig(points=points)
+    cfg = ReachConfig(points=points, identify_kinematics=identify)
     with Progress(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=console
     ) as progress:
@@ -62,6 +65,51 @@ def reach(
     if plot is not None:
         for p in plot_reach(result, plot):
             console.print(f"[green]figure {p}")
+
+
+@omsr_app.command("reach-seeds")
+def reach_seeds(
+    seeds: Annotated[int, typer.Option(help="Run seeds 0 .. N-1.")] = 10,
+    points: Annotated[int, typer.Option(help="Number of random targets per seed.")] = 50,
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="Write the summary here (JSON).")
+    ] = None,
+    identify: Annotated[
+        bool, typer.Option(help="Identify tool length and shaft offset at start-up (ours).")
+    ] = True,
+) -> None:
+    """The reach experiment over seeds 0..N-1: mean over seeds of the per-axis mean errors."""
+    from rich.table import Table as RichTable
+
+    from vitreo.experiments.omsr_reach import ReachConfig, run_seeds
+
+    if seeds < 1 or points < 1:
+        console.print(f"[red]--seeds and --points must be >= 1, got {seeds}, {points}")
+        raise typer.Exit(2)
+    cfg = ReachConfig(points=points, identify_kinematics=identify)
+    with Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=console
+    ) as progress:
+        task = progress.add_task("seeds", total=seeds)
+        summary = run_seeds(
+            cfg, list(range(seeds)), lambda d, n: progress.update(task, completed=d)
+        )
+    t = RichTable(title=f"OmSR reach over {seeds} seeds, {points} points: mean |error| (um)")
+    for c in ("loop", "error", "x", "y", "z"):
+        t.add_column(c)
+    for loop in ("open_loop", "closed_loop"):
+        for k in (
+            "mean_abs_error_um",
+            "worst_seed_mean_abs_error_um",
+            "ground_truth_mean_abs_error_um",
+            "ground_truth_worst_seed_mean_abs_error_um",
+        ):
+            t.add_row(loop, k, *(f"{summary[loop][k][a]:.2f}" for a in "xyz"))
+    console.print(t)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(summary, indent=2))
+        console.print(f"[green]written to {json_path}")
 
 
 def register(app: typer.Typer) -> None:

@@ -96,6 +96,7 @@ class LoopRun:
     true: FloatArray
     settle_time_s: FloatArray
     faults: list[str] = field(default_factory=list)
+    unsteady: int = 0
 
     def summary(self) -> dict[str, Any]:
         """The JSON block of ``vitreo omsr reach`` (micrometres)."""
@@ -115,13 +116,15 @@ class LoopRun:
                 "max": float(np.max(self.settle_time_s)),
             },
             "faults": len(self.faults),
+            "unsteady_points": self.unsteady,
         }
 
 
 @dataclass
 class PointOutcome:
     """One settled point: settle time (s), the average tip pixel and its intrinsics (None when the
-    microscope saw nothing), the averaged output-side joints, the true tip (m), a fault flag."""
+    microscope saw nothing), the averaged output-side joints, the true tip (m), a fault flag, and
+    whether the measured frames were all taken with the joints at rest."""
 
     settle_time_s: float
     uv: FloatArray | None
@@ -129,6 +132,7 @@ class PointOutcome:
     joints: list[float]
     p_true: FloatArray
     faulted: bool
+    steady: bool = True
 
 
 @dataclass
@@ -241,6 +245,8 @@ class _World:
         frames = 0
         cam_used: PinholeCamera | None = None
         n_frames = cfg.measure_frames if frames_wanted is None else frames_wanted
+        any_uv, any_jp, any_frames = np.zeros(2), np.zeros(5), 0
+        any_cam: PinholeCamera | None = None
         next_event = getattr(mic, "next_event_s", None) if self.skip_quiescent else None
         k_end = max_ticks + 30 * n_frames
         k = -1
@@ -278,6 +284,11 @@ class _World:
                 if done:
                     measuring = True
                 continue
+            if obs is not None and obs.ok and any_frames < n_frames:
+                any_uv += obs.uv  # fallback if the joints never come to rest
+                any_jp += ctrl.output_estimate(jp)
+                any_cam = obs.camera
+                any_frames += 1
             if not robot.at_rest():  # a late correction moved the joints: average afresh
                 uv_sum[:] = 0.0
                 jp_sum[:] = 0.0
@@ -298,12 +309,15 @@ class _World:
         settle = float(arr[far[-1] + 1, 0] - t0) if len(far) and far[-1] + 1 < len(arr) else 0.0
         if len(far) and far[-1] + 1 >= len(arr):
             settle = float(arr[-1, 0] - t0)
+        steady = frames > 0
+        if not steady and any_frames > 0:
+            uv_sum, jp_sum, frames, cam_used = any_uv, any_jp, any_frames, any_cam
         if frames == 0 or cam_used is None:
             return PointOutcome(
-                settle, None, None, ctrl.output_estimate(robot.measured_jp), p_true, faulted
+                settle, None, None, ctrl.output_estimate(robot.measured_jp), p_true, faulted, False
             )
         return PointOutcome(
-            settle, uv_sum / frames, cam_used, list(jp_sum / frames), p_true, faulted
+            settle, uv_sum / frames, cam_used, list(jp_sum / frames), p_true, faulted, steady
         )
 
     @staticmethod
@@ -442,6 +456,7 @@ def run_reach(
         meas = DepthTipMeasurement(T)
         n = len(targets)
         out_m, out_t, settle, faults = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), []
+        unsteady = 0
         for i, p in enumerate(targets):
             if vision_on and cfg.zoom_at_point is not None and i == cfg.zoom_at_point:
                 world.microscope.set_camera(world.camera.with_zoom(cfg.zoom_factor))  # type: ignore[attr-defined]
@@ -449,13 +464,14 @@ def run_reach(
             if outcome.faulted:
                 faults.append(f"point {i}: {ctrl.status.fault}")
                 ctrl.reset(world.robot.measured_jp)
+            unsteady += not outcome.steady
             pm = world.measured_tip(outcome, model, meas)
             out_m[i] = pm if pm is not None else np.nan
             out_t[i] = outcome.p_true
             settle[i] = outcome.settle_time_s
             if progress:
                 progress(stage, i + 1, n)
-        return LoopRun(targets.copy(), out_m, out_t, settle, faults)
+        return LoopRun(targets.copy(), out_m, out_t, settle, faults, unsteady)
 
     open_run = run_loop(False, nominal_model, T_reg, "open loop")
     closed_run = run_loop(True, model_cl, T_cl, "closed loop")
@@ -637,3 +653,38 @@ def demo_section(out_dir: Path, rng: np.random.Generator, console: Any) -> Secti
         figures,
         "vitreo omsr reach --points 50 --seed 0 --json reach.json --plot plots",
     )
+
+
+def run_seeds(
+    cfg: ReachConfig,
+    seeds: list[int],
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """The experiment over several seeds (each a different robot, targets and noise): per loop
+    and per error kind the mean over seeds of each axis's mean |error| (um), and its worst seed."""
+    kinds = ("mean_abs_error_um", "ground_truth_mean_abs_error_um")
+    per: dict[str, dict[str, list[list[float]]]] = {
+        loop: {k: [] for k in kinds} for loop in ("open_loop", "closed_loop")
+    }
+    settle: dict[str, list[float]] = {"open_loop": [], "closed_loop": []}
+    faults = 0
+    for i, seed in enumerate(seeds):
+        j = run_reach(cfg, np.random.default_rng(seed)).to_json()
+        for loop in per:
+            for k in kinds:
+                per[loop][k].append([j[loop][k][ax] for ax in AXES])
+            settle[loop].append(j[loop]["settle_time_s"]["mean"])
+            faults += j[loop]["faults"]
+        if progress:
+            progress(i + 1, len(seeds))
+    out: dict[str, Any] = {"seeds": list(seeds), "points": cfg.points, "faults": faults}
+    for loop, d in per.items():
+        out[loop] = {}
+        for k, rows in d.items():
+            a = np.array(rows)
+            out[loop][k] = {ax: float(a[:, i].mean()) for i, ax in enumerate(AXES)}
+            out[loop][k.replace("mean_abs", "worst_seed_mean_abs")] = {
+                ax: float(a[:, i].max()) for i, ax in enumerate(AXES)
+            }
+        out[loop]["settle_time_s_mean"] = float(np.mean(settle[loop]))
+    return out
