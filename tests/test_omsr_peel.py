@@ -79,3 +79,15 @@ def test_cli_rejects_a_bad_configuration(tmp_path):
     bad.write_text("[admittance]\ndesired_force_N = 0.08\n")
     res = CliRunner().invoke(app, ["omsr", "peel", "--trials", "1", "--config", str(bad)])
     assert res.exit_code == 2 and "threshold_force_N" in res.output
+
+
+def test_the_fbg_tip_sensor_drives_the_same_loop():
+    cfg = load_peel_config().model_copy(update={"sensor": "fbg"})
+    rec = run_trial(cfg, trial_rng(2, 0), compliance=True)
+    s = trial_summary(rec, cfg)
+    assert s["violations"] == 0 and s["faults"] == []
+    # 0.35 mN resolution at the tip: the filtered estimate follows the truth within ~1 mN
+    # (the 3 ms filter delay is the rest)
+    contact = rec.force_true_N > 0.005
+    err = np.abs(rec.force_meas_N[contact] - rec.force_true_N[contact])
+    assert np.median(err) < 1e-3
