@@ -667,7 +667,7 @@ def run_seeds(
         loop: {k: [] for k in kinds} for loop in ("open_loop", "closed_loop")
     }
     settle: dict[str, list[float]] = {"open_loop": [], "closed_loop": []}
-    faults = 0
+    faults = unsteady = 0
     for i, seed in enumerate(seeds):
         j = run_reach(cfg, np.random.default_rng(seed)).to_json()
         for loop in per:
@@ -675,9 +675,15 @@ def run_seeds(
                 per[loop][k].append([j[loop][k][ax] for ax in AXES])
             settle[loop].append(j[loop]["settle_time_s"]["mean"])
             faults += j[loop]["faults"]
+            unsteady += j[loop]["unsteady_points"]
         if progress:
             progress(i + 1, len(seeds))
-    out: dict[str, Any] = {"seeds": list(seeds), "points": cfg.points, "faults": faults}
+    out: dict[str, Any] = {
+        "seeds": list(seeds),
+        "points": cfg.points,
+        "faults": faults,
+        "unsteady_points": unsteady,
+    }
     for loop, d in per.items():
         out[loop] = {}
         for k, rows in d.items():
