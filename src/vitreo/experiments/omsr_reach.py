@@ -667,6 +667,7 @@ def run_seeds(
         loop: {k: [] for k in kinds} for loop in ("open_loop", "closed_loop")
     }
     settle: dict[str, list[float]] = {"open_loop": [], "closed_loop": []}
+    ray: dict[str, list[float]] = {"open_loop": [], "closed_loop": []}
     faults = unsteady = 0
     for i, seed in enumerate(seeds):
         j = run_reach(cfg, np.random.default_rng(seed)).to_json()
@@ -674,6 +675,7 @@ def run_seeds(
             for k in kinds:
                 per[loop][k].append([j[loop][k][ax] for ax in AXES])
             settle[loop].append(j[loop]["settle_time_s"]["mean"])
+            ray[loop].append(j["along_ray_fraction"][loop]["rms_along_ray_over_rms_total"])
             faults += j[loop]["faults"]
             unsteady += j[loop]["unsteady_points"]
         if progress:
@@ -693,4 +695,5 @@ def run_seeds(
                 ax: float(a[:, i].max()) for i, ax in enumerate(AXES)
             }
         out[loop]["settle_time_s_mean"] = float(np.mean(settle[loop]))
+        out[loop]["ground_truth_rms_along_ray_over_rms_total"] = float(np.mean(ray[loop]))
     return out
