@@ -1,4 +1,4 @@
-"""``vitreo ibvs train``: sample the data set, train the visual mapping model, write a checkpoint."""
+"""``vitreo ibvs train``: sample the data, train the visual mapping model, write a checkpoint."""
 
 from __future__ import annotations
 
