@@ -79,3 +79,19 @@ def test_abort_beyond_5_deg_during_navigation():
     assert res.measures["aborted"] is True
     assert "beyond" in res.abort_reason
     assert res.rejected_steps > 0
+
+
+def test_cli_writes_a_video_of_both_cameras(tmp_path):
+    import cv2
+
+    video = tmp_path / "run.mp4"
+    res = CliRunner().invoke(
+        app, ["ibvs", "run", "--features", "analytic", "--steps", "4", "--video", str(video)]
+    )
+    assert res.exit_code == 0, res.output
+    cap = cv2.VideoCapture(str(video))
+    frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    ok, frame = cap.read()
+    cap.release()
+    assert frames == 5 and ok  # the start and 4 steps
+    assert frame.shape == (480, 1280, 3)

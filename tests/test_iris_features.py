@@ -99,7 +99,9 @@ def test_invalid_views_are_flagged_and_nan():
     assert ok.tolist() == [True, False, False, False]
     assert np.all(np.isnan(vals[1:]))
     fv = analytic_features(CFG, far)
-    assert not fv.valid and fv.reason and np.all(np.isnan(fv.values))
+    assert not fv.valid and np.all(np.isnan(fv.values))
+    assert fv.reason == "left: iris too small; right: iris too small"
+    assert "iris out of view" in analytic_features(CFG, sideways).reason
 
 
 def _draw_eye(centre, axes, angle_deg, marker_uv, ss=4):
@@ -208,3 +210,30 @@ def test_rendered_view_without_the_eye_is_invalid(rendered_scene):
     T = _final_world() @ make_transform(np.diag([1.0, -1.0, -1.0]), np.zeros(3))
     fv = features_from_images(CFG, *rendered_scene(T))
     assert not fv.valid and np.all(np.isnan(fv.values))
+
+
+def test_ellipsoid_eye_renders_and_agrees_with_its_analytic_model():
+    import mujoco
+
+    from vitreo.sim.eye_scene import SceneRenderer, build_model, set_tool_pose
+
+    cfg = EyeSceneConfig.model_validate(
+        {"eye": {"shape": "ellipsoid", "ellipsoid_mm": [25.0, 23.0, 22.0]}}
+    )
+    model = build_model(cfg)
+    data = mujoco.MjData(model)
+    T = T_world_eye(cfg) @ T_eye_tip_site(cfg)
+    set_tool_pose(model, data, T)
+    mujoco.mj_forward(model, data)
+    renderer = SceneRenderer(model, cfg)
+    try:
+        fr = features_from_images(cfg, *renderer.render_pair(data))
+    finally:
+        renderer.close()
+    fa = analytic_features(cfg, T)
+    assert fr.valid and fa.valid
+    for k in (0, 7):
+        er = ellipse_parameters(fr.values[k : k + 5], W, H)
+        ea = ellipse_parameters(fa.values[k : k + 5], W, H)
+        assert np.all(np.abs(er[:4] - ea[:4]) < TOL_AXIS_PX)
+        assert abs(fr.values[k + 5] - fa.values[k + 5]) < TOL_TILT_RAD

@@ -145,6 +145,14 @@ def analytic_features_batch(
     Returns:
         ``values`` (N, 14), NaN rows where invalid, and ``valid`` (N,) bool.
     """
+    values, valid, _ = _analytic(config, T_world_ee, eye_rotation)
+    return values, valid
+
+
+def _analytic(
+    config: EyeSceneConfig, T_world_ee: ArrayLike, eye_rotation: ArrayLike
+) -> tuple[FloatArray, NDArray[np.bool_], dict[str, NDArray[np.bool_]]]:
+    """Features, validity and the failed checks ``{"left: iris out of view": (N,) bool, ...}``."""
     T = np.asarray(T_world_ee, dtype=float)
     if T.ndim != 3 or T.shape[1:] != (4, 4):
         raise ValueError(f"T_world_ee must have shape (N, 4, 4), got {T.shape}")
@@ -178,6 +186,7 @@ def analytic_features_batch(
 
     values = np.empty((len(T), N_FEATURES))
     valid = np.ones(len(T), dtype=bool)
+    failed: dict[str, NDArray[np.bool_]] = {}
     for k, T_tip_cam in enumerate(geo.T_tip_cams):
         T_cam_eye = np.einsum("ij,njk->nik", _rigid_inverse(T_tip_cam), T_tip_eye)
         R = T_cam_eye[:, :3, :3]
@@ -229,14 +238,26 @@ def analytic_features_batch(
         )
         d = centre - mx
         tilt = np.arctan2(d[:, 1], d[:, 0])
-        cam_ok = facing & depth_ok & in_view & ok_h & m_facing & m_in
-        cam_ok &= np.nan_to_num(big_enough, nan=0.0).astype(bool)
+        checks = {
+            "iris seen from behind": facing,
+            "iris behind the camera": depth_ok,
+            "iris out of view": in_view,
+            "degenerate iris projection": ok_h,
+            "iris too small": big_enough,
+            "marker seen from behind": m_facing,
+            "marker out of view": m_in,
+        }
+        cam_ok = np.ones(len(T), dtype=bool)
+        name = ("left", "right")[k]
+        for what, ok in checks.items():
+            failed[f"{name}: {what}"] = ~ok
+            cam_ok &= ok
         values[:, 7 * k : 7 * k + 5] = conic
         values[:, 7 * k + 5] = tilt
         values[:, 7 * k + 6] = np.hypot(d[:, 0], d[:, 1])
         valid &= cam_ok
     values[~valid] = np.nan
-    return values, valid
+    return values, valid, failed
 
 
 def analytic_features(
@@ -247,8 +268,8 @@ def analytic_features(
     T = np.asarray(T_world_ee, dtype=float)
     if T.shape != (4, 4):
         raise ValueError(f"T_world_ee must have shape (4, 4), got {T.shape}")
-    values, valid = analytic_features_batch(config, T[None], eye_rotation)
-    reason = "" if valid[0] else "iris or marker not fully visible (analytic model)"
+    values, valid, failed = _analytic(config, T[None], eye_rotation)
+    reason = "; ".join(what for what, bad in failed.items() if bad[0])
     return FeatureVector(values[0], bool(valid[0]), reason)
 
 
