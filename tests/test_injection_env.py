@@ -136,3 +136,13 @@ def test_bench_preset_servo_saturates_at_its_physical_range():
         e.apply(np.eye(4))
     np.testing.assert_allclose(np.degrees(e.eye_rotation[:2]), [4.4, -4.4], atol=0.01)
     assert not e.aborted
+
+
+def test_sim_eye_servo_is_an_eye_rotator(env):
+    from vitreo.devices.protocols import EyeRotator
+
+    assert isinstance(env.eye_servo, EyeRotator)
+    with pytest.raises(ValueError, match="X and Y only"):
+        env.eye_servo.command_rotation((0.0, 0.0, 0.1))
+    with pytest.raises(ValueError, match="finite"):
+        env.eye_servo.command_rotation((np.nan, 0.0, 0.0))

@@ -128,3 +128,21 @@ class HapticDevice(Protocol):
     def read(self, t_s: float) -> HapticReading: ...
 
     def command_force(self, fx: float, fy: float, fz: float) -> None: ...
+
+
+# --- intravitreal injection (issue 6, paper 001) -----------------------------------------------
+
+
+@runtime_checkable
+class EyeRotator(Protocol):
+    """The eye model's rotation servo (paper 001, Sec. 2.1 / 3.2).
+
+    ``command_rotation`` sets the target rotation ``(rx, ry, rz)`` (rad) about the eye's own
+    axes (a device that cannot turn about an axis raises ``ValueError`` naming it);
+    ``measured_rotation`` returns the rotation the eye actually has now, which the safety rule
+    (abort beyond 5 deg) checks.
+    """
+
+    def command_rotation(self, angles_rad: tuple[float, float, float]) -> None: ...
+
+    def measured_rotation(self) -> FloatArray: ...

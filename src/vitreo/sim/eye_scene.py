@@ -225,6 +225,30 @@ def set_tool_pose(model: mujoco.MjModel, data: mujoco.MjData, T_world_tip: Float
     data.mocap_quat[mocap_id] = quaternion_from_matrix(T_world_tip[:3, :3])
 
 
+class SimEyeRotator:
+    """The MuJoCo eye servo as an :class:`~vitreo.devices.protocols.EyeRotator`: commands go to
+    the two position actuators (clipped by MuJoCo to the actuator's ``ctrlrange``, the servo's
+    physical range), the measurement is the hinge angles."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self.model = model
+        self.data = data
+
+    def command_rotation(self, angles_rad: tuple[float, float, float]) -> None:
+        a = np.asarray(angles_rad, dtype=float)
+        if a.shape != (3,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"eye rotation command must be 3 finite angles (rad), got {a}")
+        if a[2] != 0.0:
+            raise ValueError(
+                f"the eye model rotates about X and Y only, got rz = {math.degrees(a[2])} deg"
+            )
+        self.data.ctrl[0] = a[0]
+        self.data.ctrl[1] = a[1]
+
+    def measured_rotation(self) -> FloatArray:
+        return eye_angles(self.model, self.data)
+
+
 def eye_angles(model: mujoco.MjModel, data: mujoco.MjData) -> FloatArray:
     """Measured eye rotation ``(rx, ry, 0)`` rad (hinge angles)."""
     return np.array(

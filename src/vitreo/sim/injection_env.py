@@ -43,7 +43,7 @@ from vitreo.sensing.iris import (
     analytic_features,
     features_from_images,
 )
-from vitreo.sim.eye_scene import SceneRenderer, build_model, eye_angles, set_tool_pose
+from vitreo.sim.eye_scene import SceneRenderer, SimEyeRotator, build_model, set_tool_pose
 from vitreo.sim.injection_measures import needle_collides
 from vitreo.sim.injection_path import PathConfig, ReferencePath, reference_path
 
@@ -125,6 +125,7 @@ class InjectionEnv:
         self.scene = self.config.scene
         self.model = build_model(self.scene)
         self.data = mujoco.MjData(self.model)
+        self.eye_servo = SimEyeRotator(self.model, self.data)
         self._renderer: SceneRenderer | None = None
         self._T_flange_tip = T_flange_tip(self.scene)
         self._T_tip_flange = inverse(self._T_flange_tip)
@@ -191,7 +192,7 @@ class InjectionEnv:
     @property
     def eye_rotation(self) -> FloatArray:
         """Measured eye rotation (rx, ry, 0) rad."""
-        return eye_angles(self.model, self.data)
+        return self.eye_servo.measured_rotation()
 
     @property
     def T_eye_tip(self) -> FloatArray:
@@ -290,8 +291,7 @@ class InjectionEnv:
     def _advance(self) -> None:
         for ev in self.schedule:
             if ev.step == self.step_count:
-                self.data.ctrl[0] = ev.angles_rad[0]
-                self.data.ctrl[1] = ev.angles_rad[1]
+                self.eye_servo.command_rotation(ev.angles_rad)
         mujoco.mj_step(self.model, self.data, nstep=self._substeps)
         self.step_count += 1
         limit = math.radians(self.scene.servo.abort_deg)
