@@ -312,13 +312,10 @@ class OmsrPositionController:
             self._ref = list(self._model_tip(measured_jp))
         ls = self._last_setpoint
         jump = cfg.new_target_distance_m
-        if not (sx == ls[0] and sy == ls[1] and sz == ls[2]):
-            if not (
-                abs(sx - ls[0]) <= jump and abs(sy - ls[1]) <= jump and abs(sz - ls[2]) <= jump
-            ):
-                self._n_avg = 0  # a new target: the motion error there is averaged afresh
-            ls[0], ls[1], ls[2] = sx, sy, sz
-            # a setpoint the model cannot reach is refused before the robot moves toward it
+        if not (abs(sx - ls[0]) <= jump and abs(sy - ls[1]) <= jump and abs(sz - ls[2]) <= jump):
+            self._n_avg = 0  # a new target: the motion error there is averaged afresh
+            # a jump to a setpoint the model cannot reach is refused before the robot moves (a
+            # setpoint that creeps out of reach stops the reference at the limit: IK check below)
             try:
                 ok = self.model.inverse(sx, sy, sz, theta_gamma[0])[3]
             except KinematicsError as err:
@@ -327,6 +324,7 @@ class OmsrPositionController:
                 return self._fault(
                     f"p_setpoint = {[sx, sy, sz]} m: outside the joint limits", measured_jp
                 )
+        ls[0], ls[1], ls[2] = sx, sy, sz
         # vision
         st.vision_fresh = False
         if cfg.use_vision and observation is not None:

@@ -64,8 +64,10 @@ class OmsrModel:
         self, x: float, y: float, z: float, theta: float
     ) -> tuple[float, float, float, bool]:
         """Actuated (dl_d, Phi, R) putting the model tip at (x, y, z) with roll Theta, and whether
-        they are inside the limits. Closed form, with two fixed-point passes for the shaft offset
-        (its direction changes by under 1e-3 rad per micrometre, so two passes reach 1e-12 m).
+        they are inside the limits. Closed form, with one fixed-point pass for the shaft offset:
+        its direction is taken at the requested point instead of the shaft point, which differ by
+        the offset (10 um), i.e. by 1e-3 rad at R = 10 mm; the tip then misses by 1e-3 times the
+        offset (10 nm for 10 um, a tenth of an encoder count), and by 0 without an offset.
 
         Raises KinematicsError at a singularity or for a non-finite point.
         """
@@ -73,11 +75,10 @@ class OmsrModel:
         ox, oy = self.shaft_offset_m
         tx, ty, tz = x, y, z
         if ox != 0.0 or oy != 0.0:
-            for _ in range(2):
-                (ax, ay, az), (bx, by, bz) = tool_axes(tx, ty, tz, theta)
-                tx = x - ox * ax - oy * bx
-                ty = y - ox * ay - oy * by
-                tz = z - ox * az - oy * bz
+            (ax, ay, az), (bx, by, bz) = tool_axes(x, y, z, theta)
+            tx = x - ox * ax - oy * bx
+            ty = y - ox * ay - oy * by
+            tz = z - ox * az - oy * bz
         psi, phi, r = kin.inverse3(tx, ty, tz)
         r_act = r - self.tool_length_m
         ok = kin.within_limits(psi, phi, r)

@@ -160,9 +160,9 @@ class JointDrives:
         rest = self._rest
         for i in range(self.n):
             s = setpoint[i]
-            if not math.isfinite(s):
-                raise ValueError(f"servo_jp[{i}] ({self.params[i].name}) = {s}: not finite")
-            if s != sp[i]:
+            if s != sp[i]:  # NaN compares unequal, so it is checked here
+                if not math.isfinite(s):
+                    raise ValueError(f"servo_jp[{i}] ({self.params[i].name}) = {s}: not finite")
                 sp[i] = s
                 rest[i] = False
 
