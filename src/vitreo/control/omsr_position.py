@@ -289,25 +289,37 @@ class OmsrPositionController:
         sx, sy, sz = p_setpoint[0], p_setpoint[1], p_setpoint[2]
         if not math.isfinite(sx + sy + sz):
             return self._fault(f"p_setpoint = {list(p_setpoint)}: not finite", measured_jp)
-        bounds = self._bounds
-        for i in range(5):
-            q = measured_jp[i]
-            lo, hi = bounds[i]
-            if not (lo <= q <= hi):
-                lo, hi = self.limits[i]
-                return self._fault(f"measured_jp[{i}] = {q}: outside [{lo}, {hi}]", measured_jp)
+        q0, q1, q2, q3, q4 = (
+            measured_jp[0],
+            measured_jp[1],
+            measured_jp[2],
+            measured_jp[3],
+            measured_jp[4],
+        )
+        b = self._bounds
+        if not (
+            b[0][0] <= q0 <= b[0][1]
+            and b[1][0] <= q1 <= b[1][1]
+            and b[2][0] <= q2 <= b[2][1]
+            and b[3][0] <= q3 <= b[3][1]
+            and b[4][0] <= q4 <= b[4][1]
+        ):
+            i = next(i for i in range(5) if not b[i][0] <= measured_jp[i] <= b[i][1])
+            lo, hi = self.limits[i]
+            return self._fault(
+                f"measured_jp[{i}] = {measured_jp[i]}: outside [{lo}, {hi}]", measured_jp
+            )
         # history of the joints' output positions (encoder minus the backlash lead we applied),
         # looked up at a frame's exposure time
-        n_hist = self._n_hist
         d, hb = self._dir, self._half_bl
-        rec = (
-            self.t_s,
-            measured_jp[0] - d[0] * hb[0],
-            measured_jp[1] - d[1] * hb[1],
-            measured_jp[2] - d[2] * hb[2],
-            measured_jp[3],
-        )
-        self._record(rec, n_hist)
+        rec = (self.t_s, q0 - d[0] * hb[0], q1 - d[1] * hb[1], q2 - d[2] * hb[2], q3)
+        hist = self._hist
+        if len(hist) < self._n_hist:
+            hist.append(rec)
+            self._hist_i = len(hist) % self._n_hist
+        else:
+            hist[self._hist_i] = rec
+            self._hist_i = (self._hist_i + 1) % self._n_hist
         if self._ref is None:
             self._ref = list(self._model_tip(measured_jp))
         ls = self._last_setpoint
