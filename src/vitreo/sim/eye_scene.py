@@ -141,7 +141,8 @@ def scene_xml(config: EyeSceneConfig) -> str:
     <material name="steel" rgba="0.6 0.6 0.65 1" specular="0.2"/>
   </asset>
   <worldbody>
-    <light directional="true" pos="0 0 1" dir="0 0 -1" diffuse="0.4 0.4 0.4" specular="0 0 0"/>
+    <light directional="true" castshadow="false" pos="0 0 1" dir="0 0 -1" diffuse="0.4 0.4 0.4"
+           specular="0 0 0"/>
     <body name="eye_base" pos="{_fmt(T0[:3, 3])}" quat="{_fmt(quaternion_from_matrix(T0[:3, :3]))}">
       <body name="eye_x">
         <joint name="eye_rx" type="hinge" axis="1 0 0" range="{-2 * rng} {2 * rng}"/>
