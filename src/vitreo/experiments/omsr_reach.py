@@ -418,14 +418,19 @@ def run_reach(
     uv_list, q_list, p_list = [], [], []
     for i, (p, th) in enumerate(zip(reg_p, reg_theta, strict=True)):
         outcome = world.run_point(ctrl, p, float(th), cfg.registration_frames)
-        if outcome.uv is None:
-            raise RuntimeError(f"registration pose {i}: the microscope saw no tip")
+        if progress:
+            progress("registration", i + 1, len(reg_p))
+        if outcome.uv is None:  # the tracker lost the tip there: the pose is left out
+            continue
         jp = outcome.joints
         uv_list.append(outcome.uv)
         q_list.append(jp)
         p_list.append(nominal_model.tip(jp[0], jp[1], jp[2], jp[3]))
-        if progress:
-            progress("registration", i + 1, len(reg_p))
+    if len(uv_list) < 6:
+        raise RuntimeError(
+            f"registration: the microscope saw the tip at only {len(uv_list)} of "
+            f"{len(reg_p)} poses (need 6)"
+        )
     uv_reg = np.array(uv_list)
     q_reg = np.array(q_list)
     p_reg = np.array(p_list)
