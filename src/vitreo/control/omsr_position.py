@@ -8,19 +8,26 @@ over the master's command plus its compliance offset), the encoder readings ``me
 
 Per tick (1 kHz):
 
-1. safety checks: finite inputs, encoder readings inside the travel limits (+ margin);
-2. vision (closed loop only): a fresh, finite observation gives the motion error seen by the
-   microscope, ``P_m - p_model`` (:mod:`vitreo.control.omsr_measurement`), with ``p_model`` the
-   model tip at the frame's exposure time (looked up in a ring of past encoder readings, so the
-   latency is accounted for). The estimate ``error_hat`` is a first-order filter of it (gain
-   ``vision_gain`` per frame); stale, lost or NaN observations never move it;
-3. the commanded model point ``p_setpoint - error_hat`` (so that the real tip lands on
-   ``p_setpoint``), followed by a reference ``p_ref`` with bounded speed and acceleration that
-   brakes in time (no overshoot beyond ``max_speed * dt`` per axis move);
-4. inverse kinematics of the model (:class:`~vitreo.kinematics.omsr_model.OmsrModel`), and
-   backlash compensation (closed loop only): the motor setpoint leads the joint target by half
-   the nominal dead band in the direction of the last motion;
-5. any limit violation (IK outside the joint limits, encoder outside travel, |error_hat| above
+1. safety checks: finite inputs, encoder readings inside the travel limits (+ margin), a jump of
+   the setpoint to a point the model cannot reach;
+2. vision (closed loop only): a fresh, finite, ok observation exposed at least
+   ``settle_before_measure_s`` after the last joint command change gives the motion error seen by
+   the microscope, ``P_m - p_model`` (:mod:`vitreo.control.omsr_measurement`), with ``p_model``
+   the model tip at the frame's exposure time (looked up in a ring of past joint outputs, so the
+   latency is accounted for). ``error_hat`` is its running mean (gain ``max(1/n,
+   vision_gain_min)``, restarted when the setpoint jumps); the applied ``correction`` follows it
+   only when they differ by more than ``correction_deadband_m``. Stale, lost, NaN or outlier
+   frames never move either;
+3. the commanded model point ``p_setpoint - correction`` (so that the real tip lands on
+   ``p_setpoint``), followed by a reference ``p_ref`` with per-axis speed <= ``max_speed_m_s``
+   and acceleration <= ``max_accel_m_s2`` on a discrete-time braking curve: it never overshoots
+   its target (the tick that lands on it may need up to twice the acceleration bound);
+4. inverse kinematics of the model (:class:`~vitreo.kinematics.omsr_model.OmsrModel`); with
+   ``backlash_compensation`` the motor setpoint leads the joint target by half the nominal dead
+   band in the direction of motion, and with ``unidirectional_approach`` a joint whose target
+   decreases first goes 1.5 dead bands below it, waits for its encoder, and comes back on an
+   exponential, so that every move ends pushing the load from below;
+5. any limit violation (IK outside the joint limits, encoder outside travel, |correction| above
    ``max_correction_m``, non-finite input) latches ``Mode.SAFE_HOLD``: the drives hold the encoder
    position latched at the fault, until :meth:`reset`.
 
