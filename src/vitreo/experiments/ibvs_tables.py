@@ -1,0 +1,490 @@
+"""The paper's Tables 1-4 (paper 001, Sec. 3.1 and 4) computed in vitreo's simulation.
+
+Every row is a navigation of :func:`vitreo.experiments.injection.run_navigation` (analytic features
+by default, the eye rotating (5, 5, 0) deg at step 200) with the Table 1 measures of the scene
+issue; nothing is typed in. The models are trained here (or, in quick mode, the shipped checkpoint
+is used for the full training set when its data hash matches), each SMC is tuned on its own model
+(step experiment -> first-order fit -> min-max ``eta``, ``Delta``).
+
+* Table 1: the proportional baseline (gain 0.12), the proposed RBF Siamese network + robust SMC,
+  and the calibrated classical IBVS peer.
+* Table 2: ablations — without the robust controller (P, gain 0.1), without GELU (ReLU), without
+  the proposed loss (eq. 2 instead of eq. 3).
+* Table 3: Gaussian feature noise at SNR inf, 100, 80, 60, 50, 45, 40 dB (P, gain 0.1, as the
+  paper: "robust controllers were not included"); the noise std of feature i is
+  ``rms_i * 10^(-SNR/20)`` with ``rms_i`` its RMS value along the reference path.
+* Table 4: 10, 25, 50, 75, 100 % of the training triples (P, gain 0.1).
+
+A run counts as ``diverged`` when it aborted or its final translation error exceeds
+``diverged_mm``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field
+from rich.console import Console
+from rich.progress import Progress
+
+from vitreo.config import StrictModel, load_packaged_model
+from vitreo.experiments.ibvs_learned import (
+    SHIPPED_CONFIG,
+    IbvsModelConfig,
+    LearnedNavigator,
+    ServoTuningConfig,
+    build_training_data,
+    identify_and_tune,
+    make_navigator,
+    shipped_checkpoint_path,
+    train_model,
+)
+from vitreo.experiments.injection import (
+    CONTROLLERS,
+    NavigationConfig,
+    NavigationContext,
+    run_navigation,
+)
+from vitreo.learning.checkpoint import load_checkpoint
+from vitreo.learning.dataset import TripletDataset
+from vitreo.learning.inference import NetworkDisplacementModel
+from vitreo.learning.train import TrainedModel
+from vitreo.paper import ibvs_figures
+from vitreo.report import Section, Table
+from vitreo.sensing.iris import N_FEATURES, FeatureMeasurement, FeatureVector
+from vitreo.sim.injection_env import EyeRotationEvent, InjectionEnvConfig
+
+FloatArray = NDArray[np.float64]
+
+#: The Table 1 measure keys reported in every row (scene issue's names).
+MEASURE_KEYS = (
+    "final_translation_error_mm",
+    "final_rotation_error_rad",
+    "site_to_iris_edge_mm",
+    "site_angle_rad",
+    "rise_steps",
+    "overshoot",
+    "balance_std",
+)
+
+#: Human-readable labels of the measures.
+MEASURE_LABELS = {
+    "rise_steps": "Rise steps",
+    "overshoot": "Overshoot",
+    "balance_std": "Std of balance position",
+    "final_translation_error_mm": "Final translation error (mm)",
+    "final_rotation_error_rad": "Final rotation error (rad)",
+    "site_to_iris_edge_mm": "Injection site to iris edge (mm)",
+    "site_angle_rad": "Injection point angle from horizontal (rad)",
+}
+
+
+class TablesConfig(StrictModel):
+    """Settings of ``vitreo ibvs tables``.
+
+    Attributes:
+        model: scene, path, sampling, network and training of every model (the variants
+            override one field each).
+        tuning: P gains, step experiment and min-max problem.
+        features: feature source of the navigations ("analytic" or "rendered").
+        steps: control steps per navigation (paper: eye rotated at step 200).
+        rotation_step, rotation_deg: the eye rotation event.
+        ablation_p_gain: the gain of the "w/o robust controller" and Table 3/4 runs (0.1).
+        snr_db: Table 3 noise levels (``inf`` = no noise).
+        fractions: Table 4 training-set fractions.
+        diverged_mm: final translation error beyond which a run counts as diverged.
+        use_shipped: reuse the shipped checkpoint for the full-data model when its data hash
+            and configuration match ``model`` (quick mode).
+        start_seeds: Table 1 is repeated from this many random start poses (seeds
+            ``seed .. seed + start_seeds - 1``) and summarised in ``table1_starts`` (the paper
+            reports one run; one run hides how often a controller fails).
+    """
+
+    model: IbvsModelConfig = IbvsModelConfig()
+    tuning: ServoTuningConfig = ServoTuningConfig()
+    features: Literal["analytic", "rendered"] = "analytic"
+    steps: int = Field(400, ge=10, le=20_000)
+    rotation_step: int = Field(200, ge=0)
+    rotation_deg: tuple[float, float, float] = (5.0, 5.0, 0.0)
+    ablation_p_gain: float = Field(0.1, gt=0.0, le=1.0)
+    snr_db: list[float] = Field(
+        default_factory=lambda: [math.inf, 100.0, 80.0, 60.0, 50.0, 45.0, 40.0]
+    )
+    fractions: list[float] = Field(default_factory=lambda: [0.10, 0.25, 0.50, 0.75, 1.0])
+    diverged_mm: float = Field(10.0, gt=0.0)
+    use_shipped: bool = False
+    start_seeds: int = Field(8, ge=0, le=1000)
+
+
+def quick_config() -> TablesConfig:
+    """``--quick``: the shipped small model's configuration (finishes in minutes on 2 cores)."""
+    model = load_packaged_model(IbvsModelConfig, "ibvs", SHIPPED_CONFIG)
+    return TablesConfig(model=model, use_shipped=True)
+
+
+def full_config() -> TablesConfig:
+    """The paper-scale run: ~70,000 triples, 700 + 300 epochs for every model."""
+    return TablesConfig(model=load_packaged_model(IbvsModelConfig, "ibvs", "train_paper.toml"))
+
+
+@dataclass
+class NoisyNavigator:
+    """Adds Gaussian noise of std ``sigma`` (14,) to the features before ``inner`` sees them."""
+
+    inner: LearnedNavigator
+    sigma: FloatArray
+    rng: np.random.Generator
+    held_steps: int = 0
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def step(self, dt: float, measurement: FeatureMeasurement) -> FloatArray:
+        f = measurement.features
+        values = f.values + self.rng.normal(0.0, 1.0, f.values.shape) * self.sigma
+        noisy = FeatureVector(values, f.valid, f.reason)
+        twist = self.inner.step(dt, FeatureMeasurement(noisy, measurement.stamp_s))
+        self.held_steps = self.inner.held_steps
+        return twist
+
+
+def noise_sigma(dense_targets: FloatArray, snr_db: float) -> FloatArray:
+    """Per-feature noise std for ``snr_db``: ``rms * 10^(-snr/20)``; zeros for ``inf``."""
+    rms = np.sqrt(np.nanmean(np.asarray(dense_targets) ** 2, axis=0))
+    if math.isinf(snr_db):
+        return np.zeros_like(rms)
+    return rms * 10.0 ** (-snr_db / 20.0)
+
+
+@dataclass
+class Tables:
+    """The four tables (ours), the paper's, the SMC designs, and timings."""
+
+    rows: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    paper: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    designs: dict[str, dict[str, object]] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, object]:
+        out: dict[str, object] = dict(self.rows)
+        out["paper"] = self.paper
+        out["smc_designs"] = self.designs
+        out["seconds"] = self.seconds
+        return out
+
+
+def _paper_rows() -> dict[str, dict[str, dict[str, Any]]]:
+    fig = ibvs_figures()
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for t in ("table1", "table2", "table3", "table4"):
+        table = fig[t]
+        cols = table["columns"]
+        out[t] = {}
+        for key, values in table.items():
+            if key == "columns":
+                continue
+            out[t][key] = (
+                {"diverged": True}
+                if isinstance(values, str)
+                else dict(zip(cols, values, strict=True))
+            )
+    return out
+
+
+def snr_key(snr_db: float) -> str:
+    """Row key of Table 3 (as in figures.toml): ``snr_inf``, ``snr_100dB``, ..."""
+    return "snr_inf" if math.isinf(snr_db) else f"snr_{snr_db:g}dB"
+
+
+def fraction_key(fraction: float) -> str:
+    """Row key of Table 4: ``fraction_10`` ... ``fraction_100``."""
+    return f"fraction_{round(100 * fraction)}"
+
+
+def summarise_starts(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Converged count and medians over the runs that converged (Table 1 from many starts)."""
+    ok = [r for r in runs if not r["diverged"]]
+    out: dict[str, Any] = {"runs": len(runs), "converged": len(ok)}
+    for k in ("final_translation_error_mm", "final_rotation_error_rad", "rise_steps"):
+        vals = [r[k] for r in ok if r[k] is not None]
+        out[f"median_{k}"] = float(np.median(vals)) if vals else None
+        out[f"max_{k}"] = float(np.max(vals)) if vals else None
+    return out
+
+
+def _row(result_measures: dict[str, Any], diverged_mm: float, aborted: bool) -> dict[str, Any]:
+    row = {k: result_measures.get(k) for k in MEASURE_KEYS}
+    err = row["final_translation_error_mm"]
+    row["diverged"] = bool(aborted or err is None or not math.isfinite(err) or err > diverged_mm)
+    row["collisions"] = result_measures.get("collisions")
+    return row
+
+
+ProgressHook = Callable[[str], None]
+
+
+def compute_tables(
+    config: TablesConfig,
+    seed: int,
+    progress: Progress | None = None,
+    only: set[str] | None = None,
+) -> Tables:
+    """Train the models, tune their SMCs, run every navigation; ``only`` limits the tables."""
+    t_start = time.perf_counter()
+    wanted = only or {"table1", "table2", "table3", "table4"}
+    tables = Tables(paper=_paper_rows())
+    data = build_training_data(config.model, None, progress)
+    angles = tuple(math.radians(a) for a in config.rotation_deg)
+    schedule = [EyeRotationEvent(config.rotation_step, (angles[0], angles[1], angles[2]))]
+    nav = NavigationConfig(
+        env=InjectionEnvConfig(
+            scene=config.model.scene, path=config.model.path, features=config.features
+        ),
+        steps=config.steps,
+    )
+    models: dict[str, NetworkDisplacementModel] = {}
+
+    def model_for(name: str, **override: Any) -> NetworkDisplacementModel:
+        if name not in models:
+            t0 = time.perf_counter()
+            models[name] = NetworkDisplacementModel(_train_variant(config, data, seed, **override))
+            tables.seconds[f"train_{name}"] = time.perf_counter() - t0
+        return models[name]
+
+    designs: dict[str, Any] = {}
+
+    def design_for(name: str, model: NetworkDisplacementModel) -> Any:
+        if name not in designs:
+            rng = np.random.default_rng(seed)
+            designs[name] = identify_and_tune(model, config.model, config.tuning, rng)
+            tables.designs[name] = designs[name].to_json()
+        return designs[name]
+
+    def navigate(
+        factory: Callable[[NavigationContext], Any], label: str, start_seed: int = seed
+    ) -> dict[str, Any]:
+        task = progress.add_task(label, total=config.steps) if progress is not None else None
+
+        def hook(k: int) -> None:
+            if progress is not None and task is not None:
+                progress.update(task, completed=k)
+
+        rng = np.random.default_rng(start_seed)
+        r = run_navigation(nav, factory, rng, schedule, progress=hook)
+        if progress is not None and task is not None:
+            progress.remove_task(task)
+        return _row(r.measures, config.diverged_mm, r.history.aborted)
+
+    def learned(
+        model: NetworkDisplacementModel,
+        law: Literal["p", "smc"],
+        gain: float | None = None,
+        design: Any = None,
+        snr: float = math.inf,
+    ) -> Callable[[NavigationContext], Any]:
+        def factory(ctx: NavigationContext) -> Any:
+            target = ctx.node_targets[-1]
+            nav_ = make_navigator(model, law, target, config.tuning, design, gain)
+            if math.isinf(snr):
+                return nav_
+            sigma = noise_sigma(ctx.dense_targets, snr)
+            return NoisyNavigator(nav_, sigma, np.random.default_rng(seed + 1))
+
+        return factory
+
+    proposed = model_for("proposed")
+    if "table1" in wanted or "table2" in wanted:
+        d = design_for("proposed", proposed)
+        smc_row = navigate(learned(proposed, "smc", design=d), "proposed (SMC)")
+    if "table1" in wanted:
+        tables.rows["table1"] = {
+            "baseline": navigate(learned(proposed, "p", config.tuning.p_gain), "baseline (P 0.12)"),
+            "proposed": smc_row,
+            "classical": navigate(CONTROLLERS["classical"], "classical IBVS"),
+        }
+        factories = {
+            "baseline": learned(proposed, "p", config.tuning.p_gain),
+            "proposed": learned(proposed, "smc", design=d),
+            "classical": CONTROLLERS["classical"],
+        }
+        starts: dict[str, dict[str, Any]] = {}
+        for name, fac in factories.items():
+            runs = [
+                navigate(fac, f"{name}, start {k}", seed + k) for k in range(config.start_seeds)
+            ]
+            starts[name] = summarise_starts(runs)
+        tables.rows["table1_starts"] = starts
+    p01_row: dict[str, Any] | None = None
+    if "table2" in wanted:
+        p01_row = navigate(learned(proposed, "p", config.ablation_p_gain), "w/o robust (P 0.1)")
+        relu = model_for("without_gelu", activation="relu")
+        absl = model_for("without_proposed_loss", loss="absolute")
+        tables.rows["table2"] = {
+            "proposed": smc_row,
+            "without_robust_controller": p01_row,
+            "without_gelu": navigate(
+                learned(relu, "smc", design=design_for("without_gelu", relu)), "w/o GELU"
+            ),
+            "without_proposed_loss": navigate(
+                learned(absl, "smc", design=design_for("without_proposed_loss", absl)),
+                "w/o proposed loss",
+            ),
+        }
+    if "table3" in wanted:
+        rows: dict[str, dict[str, Any]] = {}
+        for snr in config.snr_db:
+            if math.isinf(snr) and p01_row is not None:
+                rows[snr_key(snr)] = p01_row
+                continue
+            rows[snr_key(snr)] = navigate(
+                learned(proposed, "p", config.ablation_p_gain, snr=snr), f"SNR {snr:g} dB"
+            )
+        tables.rows["table3"] = rows
+    if "table4" in wanted:
+        rows = {}
+        for fraction in config.fractions:
+            if fraction == 1.0:
+                m = proposed
+            else:
+                m = model_for(fraction_key(fraction), fraction=fraction)
+            if fraction == 1.0 and p01_row is not None:
+                rows[fraction_key(fraction)] = p01_row
+                continue
+            rows[fraction_key(fraction)] = navigate(
+                learned(m, "p", config.ablation_p_gain), f"{round(100 * fraction)} % data"
+            )
+        tables.rows["table4"] = rows
+    tables.seconds["total"] = time.perf_counter() - t_start
+    return tables
+
+
+def _train_variant(
+    config: TablesConfig,
+    data: TripletDataset,
+    seed: int,
+    activation: str | None = None,
+    loss: str | None = None,
+    fraction: float = 1.0,
+) -> TrainedModel:
+    net = config.model.network
+    train = config.model.training.model_copy(update={"seed": seed})
+    if activation is not None:
+        net = net.model_copy(update={"activation": activation})
+    if loss is not None:
+        train = train.model_copy(update={"loss": loss})
+    variant = activation is not None or loss is not None or fraction != 1.0
+    if config.use_shipped and not variant and seed == config.model.training.seed:
+        shipped = load_checkpoint(shipped_checkpoint_path(), N_FEATURES, data.data_hash)
+        if shipped.network_config == net and shipped.training_config == train:
+            return shipped
+    subset = data.subset(fraction, np.random.default_rng(seed))
+    return train_model(config.model, subset, None, net, train)
+
+
+def markdown_tables(tables: Tables) -> list[Table]:
+    """One :class:`Table` per paper table: measures as rows, ours beside the paper's."""
+    titles = {
+        "table1": "Table 1: baseline vs proposed (eye rotated (5, 5, 0) deg at step 200)",
+        "table2": "Table 2: ablation study",
+        "table3": "Table 3: robustness to feature noise (P, gain 0.1)",
+        "table4": "Table 4: fraction of the training set (P, gain 0.1)",
+    }
+    out = []
+    for name, rows in tables.rows.items():
+        if name == "table1_starts":
+            out.append(_starts_table(rows))
+            continue
+        keys = list(rows)
+        cols = ["measure"]
+        for k in keys:
+            cols += [f"{k} (vitreo)", f"{k} (paper)"]
+        t = Table(titles[name], cols, caption="paper: He et al. 2022; vitreo: this run")
+        paper = tables.paper.get(name, {})
+        for m in (*MEASURE_KEYS, "diverged"):
+            cells: list[object] = [MEASURE_LABELS.get(m, m)]
+            for k in keys:
+                cells += [rows[k].get(m), paper.get(k, {}).get(m)]
+            t.add_row(*cells)
+        out.append(t)
+    return out
+
+
+def _starts_table(rows: dict[str, dict[str, Any]]) -> Table:
+    keys = list(next(iter(rows.values())))
+    t = Table(
+        "Table 1 from several random start poses (converged runs: medians and maxima)",
+        ["method", *keys],
+        caption="diverged: final translation error > diverged_mm or aborted",
+    )
+    for method, summary in rows.items():
+        t.add_row(method, *(summary[k] for k in keys))
+    return t
+
+
+# -- vitreo demo ----------------------------------------------------------------------------------
+
+
+def demo_section(out_dir: Path, rng: np.random.Generator, console: Console) -> Section:
+    """``vitreo demo``: navigation with the shipped checkpoint, P baseline and SMC, eye rotating
+    (5, 5, 0) deg at step 200, beside the paper's Table 1; writes ``ibvs_navigation.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    seed = int(rng.integers(0, 2**31 - 1))
+    angles = tuple(math.radians(a) for a in (5.0, 5.0, 0.0))
+    schedule = [EyeRotationEvent(200, (angles[0], angles[1], angles[2]))]
+    nav = NavigationConfig(env=InjectionEnvConfig(features="analytic"), steps=400)
+    results = {}
+    for name in ("p", "smc"):
+        results[name] = run_navigation(nav, name, np.random.default_rng(seed), schedule)
+    paper = _paper_rows()["table1"]
+    table = Table(
+        "IBVS navigation with the shipped RBF Siamese network (eye rotated at step 200)",
+        ["measure", "P 0.12 (vitreo)", "baseline (paper)", "SMC (vitreo)", "proposed (paper)"],
+        caption="paper: He et al. 2022, Table 1; vitreo: analytic features, seed " + str(seed),
+    )
+    for m in MEASURE_KEYS:
+        table.add_row(
+            MEASURE_LABELS[m],
+            results["p"].measures.get(m),
+            paper["baseline"].get(m),
+            results["smc"].measures.get(m),
+            paper["proposed"].get(m),
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    for name, r in results.items():
+        T_site = r.path_final.final
+        d = np.linalg.norm(r.history.T_world_tip[:, :3, 3] - T_site[:3, 3], axis=1) * 1e3
+        ax[0].semilogy(np.maximum(d, 1e-4), label=name)
+        ax[1].plot(r.history.features[:, 0], label=name)
+    ax[1].axhline(results["smc"].history.f_end[0], color="k", lw=0.5, ls="--", label="target")
+    for a in ax:
+        a.axvline(200, color="grey", lw=0.5)
+        a.set_xlabel("step")
+        a.legend()
+    ax[0].set_ylabel("tip to final pose of the rotated eye (mm)")
+    ax[1].set_ylabel("feature 1 (left c1)")
+    fig.tight_layout()
+    png = out_dir / "ibvs_navigation.png"
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+    return Section(
+        "Uncalibrated IBVS: RBF Siamese network + robust SMC (paper 001)",
+        text=(
+            "Shipped checkpoint `vitreo/data/checkpoints/ibvs_small.pt`; the SMC's eta and Delta "
+            "come from the step experiment and the min-max tuning run in this demo."
+        ),
+        tables=[table],
+        figures=[png],
+        command="vitreo ibvs run --controller smc --features analytic --rotate-eye 200:5,5,0",
+    )
