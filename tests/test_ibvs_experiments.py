@@ -65,10 +65,10 @@ def test_shipped_design_identifies_a_controllable_model():
         ServoTuningConfig(sysid_steps=60, horizon=20),
         np.random.default_rng(0),
     )
-    assert np.all(design.identified.b[:1] > 0.1)
+    # an exact mapping model realises the commanded feature increment: a = 1, b = 1
+    assert 0.5 < design.identified.b[0] < 1.5
+    assert np.all(design.identified.a == 1.0)  # default: the integrator pole
     assert 0.0 <= design.tuning.eta <= 1.0 and 0.0 < design.tuning.delta <= 1.0
-    # the one-step prediction of the fitted model explains the step response
-    assert design.identified.residual_rms[0] < 0.1 * abs(design.problem.y0) + 1e-6
 
 
 def test_noise_sigma_follows_the_snr_definition():
