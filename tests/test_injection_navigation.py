@@ -59,16 +59,18 @@ def test_cli_rejects_bad_arguments():
     assert "classical" in CONTROLLERS
 
 
-def test_rendered_servo_reaches_the_rotated_site_from_near_the_end_of_the_path():
-    cfg = feature_source_config(NavigationConfig(start_node=6), "rendered", steps=45)
+def test_rendered_servo_reaches_the_site_with_the_eye_rotating_at_step_200():
+    """The issue's goal, on features from both rendered cameras at every step."""
+    cfg = feature_source_config(NavigationConfig(), "rendered", steps=300)
     res = run_navigation(
-        cfg, "classical", np.random.default_rng(0), [EyeRotationEvent.parse("5:5,5,0")]
+        cfg, "classical", np.random.default_rng(5), [EyeRotationEvent.parse("200:5,5,0")]
     )
     m = res.measures
     np.testing.assert_allclose(np.degrees(res.history.eye_rotation[-1][:2]), [5.0, 5.0], atol=0.05)
     assert m["final_translation_error_mm"] <= 0.5
     assert m["collisions"] == 0 and not m["aborted"]
-    assert np.all(np.isfinite(res.history.features))  # every frame gave valid features
+    assert res.held_steps == 0  # every frame gave valid features
+    assert np.all(np.isfinite(res.history.features))
 
 
 def test_abort_beyond_5_deg_during_navigation():

@@ -65,22 +65,16 @@ def agreement_table(env: InjectionEnv) -> Table:
 
 
 def demo_section(out_dir: Path, rng: np.random.Generator, console: Console) -> Section:
-    """Quick setting: full navigation on analytic features, a rendered approach near the site
-    with the eye rotating, feature agreement at the path nodes, and the abort."""
+    """The whole navigation on rendered features with the eye rotating (5, 5, 0) deg at step 200,
+    the feature agreement at the path nodes, and the abort."""
     out_dir.mkdir(parents=True, exist_ok=True)
     rotation = [EyeRotationEvent.parse("200:5,5,0")]
     seed = int(rng.integers(0, 2**31 - 1))
     full = run_navigation(
-        feature_source_config(NavigationConfig(), "analytic", 400),
+        feature_source_config(NavigationConfig(), "rendered", 400),
         "classical",
         np.random.default_rng(seed),
         rotation,
-    )
-    near = run_navigation(
-        feature_source_config(NavigationConfig(start_node=6), "rendered", 45),
-        "classical",
-        np.random.default_rng(seed),
-        [EyeRotationEvent.parse("5:5,5,0")],
     )
     abort = run_navigation(
         feature_source_config(NavigationConfig(start_node=4), "analytic", 60),
@@ -106,13 +100,7 @@ def demo_section(out_dir: Path, rng: np.random.Generator, console: Console) -> S
         plot_paths_3d(full, out_dir / "injection_paths_3d.png"),
         frame_path,
     ]
-    t_full = table1_rows(full, "classical IBVS, analytic features, 400 steps")
-    t_near = Table(
-        "Classical IBVS, rendered features, from 2 mm before the site; eye (5, 5, 0) deg at step 5",
-        ["measure", "vitreo"],
-    )
-    for key in ("final_translation_error_mm", "final_rotation_error_rad", "collisions"):
-        t_near.add_row(key, near.measures[key])
+    t_full = table1_rows(full, "classical IBVS, rendered features, 400 steps")
     t_abort = Table("Eye rotated 6 deg at step 10 (beyond the 5 deg limit)", ["measure", "vitreo"])
     t_abort.add_row("aborted", abort.measures["aborted"])
     t_abort.add_row("reason", abort.abort_reason)
@@ -126,7 +114,7 @@ def demo_section(out_dir: Path, rng: np.random.Generator, console: Console) -> S
             "(P controller, gain 0.12) and its uncalibrated RBF-SNN + SMC; vitreo's issue-7 "
             "controllers are compared with them in their own section."
         ),
-        tables=[t_full, t_near, agree, t_abort],
+        tables=[t_full, agree, t_abort],
         figures=figs,
         command="vitreo ibvs run --controller classical --rotate-eye 200:5,5,0 --seed 0 "
         "--json out.json --plot plots",
