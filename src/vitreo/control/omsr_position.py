@@ -369,15 +369,17 @@ class OmsrPositionController:
             and vel[1] == 0.0
             and vel[2] == 0.0
         )
+        adt = amax * dt
+        k_brake = 2.0 / (adt * dt)
+        sqrt, copysign = math.sqrt, math.copysign
         for i in () if idle else range(3):
             d = target[i] - ref[i]
             v = vel[i]
             # the fastest speed that still stops on the target in whole ticks at amax (the
             # discrete-time braking curve, so the last step needs no more than amax * dt)
-            adt = amax * dt
-            vstop = adt * (math.sqrt(2.0 * abs(d) / (adt * dt) + 0.25) - 0.5)
-            vdes = math.copysign(min(vmax, vstop), d)
-            dv = amax * dt
+            vstop = adt * (sqrt(k_brake * abs(d) + 0.25) - 0.5)
+            vdes = copysign(min(vmax, vstop), d)
+            dv = adt
             if vdes > v + dv:
                 v += dv
             elif vdes < v - dv:
@@ -412,35 +414,39 @@ class OmsrPositionController:
         hb = self._half_bl
         under = self._under
         uni = cfg.unidirectional_approach
+        last_target, last_cmd, dirs = self._last_target, self._last_cmd, self._dir
+        holding, guard = self._holding, self._res_guard
+        changed = False
         for i in range(3):
-            last = self._last_target[i]
             cmd = tgt[i]
             if uni:
                 # a decrease is overshot by the dead band and approached again from below: the
                 # undershoot is held until the encoder has got down there, then released slowly
-                if cmd < last:
-                    under[i] = 3.0 * hb[i] + self._res_guard[i]
-                    self._holding[i] = True
-                elif self._holding[i]:
-                    if measured_jp[i] <= out[i] + hb[i] + self._res_guard[i]:
-                        self._holding[i] = False
+                if cmd < last_target[i]:
+                    under[i] = 3.0 * hb[i] + guard[i]
+                    holding[i] = True
+                elif holding[i]:
+                    if measured_jp[i] <= out[i] + hb[i] + guard[i]:
+                        holding[i] = False
                 elif under[i] > 0.0:
                     # exponential return: the command slows down to zero speed, so the drive
                     # does not overshoot and the load ends pushed from below
                     u = under[i] * self._under_decay
-                    under[i] = u if u > self._res_guard[i] * 0.02 else 0.0
+                    under[i] = u if u > guard[i] * 0.02 else 0.0
                 cmd -= under[i]
-            prev = self._last_cmd[i]
+            prev = last_cmd[i]
             if cmd > prev:
-                self._dir[i] = 1.0
+                dirs[i] = 1.0
             elif cmd < prev:
-                self._dir[i] = -1.0
-            self._last_cmd[i] = cmd
-            self._last_target[i] = tgt[i]
-            o = cmd + self._dir[i] * hb[i]
+                dirs[i] = -1.0
+            last_cmd[i] = cmd
+            last_target[i] = tgt[i]
+            o = cmd + dirs[i] * hb[i]
             if o != out[i]:
-                self._last_cmd_change_t = self.t_s
-            out[i] = o
+                changed = True
+                out[i] = o
+        if changed:
+            self._last_cmd_change_t = self.t_s
         if out[3] != th or out[4] != theta_gamma[1]:
             self._last_cmd_change_t = self.t_s
         self._quiescent = (

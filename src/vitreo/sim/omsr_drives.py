@@ -195,24 +195,41 @@ class JointDrives:
         dt = self.dt
         xm, vm, load, enc, vest = self._xm, self._vm, self._load, self._enc, self._vest
         integ, cur, sp, rest = self._integ, self._cur, self._sp, self._rest
+        RES, KP, VMAX, KI, KV, IMAX = (
+            self._res,
+            self._kp,
+            self._vmax,
+            self._ki_dt,
+            self._kv,
+            self._imax,
+        )
+        CA, KT, COUL, ACC, VISC, HB, VFA = (
+            self._cur_a,
+            self._kt,
+            self._coul,
+            self._acc_dt,
+            self._visc,
+            self._half_bl,
+            self._vf_a,
+        )
         for i in range(self.n):
             if rest[i]:
                 continue
-            r = self._res[i]
+            r = RES[i]
             w = 2.0 * r
             # position loop (P, in-position window of two counts) -> speed setpoint
             e = sp[i] - enc[i]
-            vmax = self._vmax[i]
-            vsp = 0.0 if -w <= e <= w else self._kp[i] * e
+            vmax = VMAX[i]
+            vsp = 0.0 if -w <= e <= w else KP[i] * e
             if vsp > vmax:
                 vsp = vmax
             elif vsp < -vmax:
                 vsp = -vmax
             # speed loop (PI, anti-windup) -> current command
             ev = vsp - vest[i]
-            it = integ[i] + self._ki_dt[i] * ev
-            ic = self._kv[i] * ev + it
-            imax = self._imax[i]
+            it = integ[i] + KI[i] * ev
+            ic = KV[i] * ev + it
+            imax = IMAX[i]
             if ic > imax:
                 ic = imax
             elif ic < -imax:
@@ -220,27 +237,27 @@ class JointDrives:
             else:
                 integ[i] = it
             # current loop (first-order lag)
-            c = cur[i] + self._cur_a[i] * (ic - cur[i])
+            c = cur[i] + CA[i] * (ic - cur[i])
             # mechanics with Coulomb friction and stiction (semi-implicit Euler)
             v = vm[i]
-            drive = self._kt[i] * c
-            fc = self._coul[i]
+            drive = KT[i] * c
+            fc = COUL[i]
             if not (v == 0.0 and -fc <= drive <= fc):
                 fric = fc if (v > 0.0 or (v == 0.0 and drive > 0.0)) else -fc
-                v_new = v + (drive - fric) * self._acc_dt[i] - self._visc[i] * v
+                v_new = v + (drive - fric) * ACC[i] - VISC[i] * v
                 v = 0.0 if (v != 0.0 and (v_new > 0.0) != (v > 0.0)) else v_new
             vm[i] = v
             x = xm[i] + v * dt
             xm[i] = x
             # backlash: the load moves only when pushed by an end of the dead band
-            hb = self._half_bl[i]
+            hb = HB[i]
             if load[i] < x - hb:
                 load[i] = x - hb
             elif load[i] > x + hb:
                 load[i] = x + hb
             # encoder and speed estimate
             en = round(x / r) * r
-            ve = vest[i] + self._vf_a[i] * ((en - enc[i]) / dt - vest[i])
+            ve = vest[i] + VFA[i] * ((en - enc[i]) / dt - vest[i])
             enc[i] = en
             # at rest: still, inside the window, residual current held by stiction, filter and
             # current lag settled (values below 1e-9 of their range are snapped): from here the
@@ -250,7 +267,7 @@ class JointDrives:
                 and -w <= sp[i] - en <= w
                 and -1e-9 * vmax < ve < 1e-9 * vmax
                 and -1e-9 * imax < c - ic < 1e-9 * imax
-                and -fc <= self._kt[i] * ic <= fc
+                and -fc <= KT[i] * ic <= fc
             ):
                 ve = 0.0
                 c = ic
