@@ -169,7 +169,7 @@ class AdmittanceController:
         self.p_setpoint: list[float] = [float(p_start[0]), float(p_start[1]), float(p_start[2])]
         self.offset = [0.0, 0.0, 0.0]
         self.offset_speed = [0.0, 0.0, 0.0]
-        self._p_ref_prev: list[float] | None = None
+        self._p_ref_prev: Vec3 | list[float] | None = None
         self._v_prev = [0.0, 0.0, 0.0]
         self.mode = Mode.INIT
         self.fault = ""
@@ -269,6 +269,7 @@ class AdmittanceController:
         ``into_tissue`` (unit vector, or None): in contact, the setpoint's speed along it is
         limited to ``max_contact_approach_speed``. Whenever a bound cuts the setpoint, dP is set to
         ``setpoint - p_ref`` (anti-windup), so dP is always the actual adjustment.
+        (Plain floats, unrolled per axis: this runs every millisecond.)
         """
         c = self.config
         lim_x = c.max_offset_m
@@ -276,16 +277,16 @@ class AdmittanceController:
         off = self.offset
         vel = self.offset_speed
         if self.enabled:
-            for i in range(3):
-                m = self._M[i]
-                b = self._B[i]
-                k = self._K[i] * k_scale
+            M, B, K = self._M, self._B, self._K
+            dd = dt * dt
+            for i in (0, 1, 2):
+                m = M[i]
+                k = K[i] * k_scale
                 # backward Euler: v1 = (v0 + dt/m (f - k x0)) / (1 + dt b/m + dt^2 k/m)
-                v1 = (vel[i] + dt / m * (f_in[i] - k * off[i])) / (
-                    1.0 + dt * b / m + dt * dt * k / m
-                )
-                v1 = _clip(v1, lim_v)
-                off[i] = _clip(off[i] + v1 * dt, lim_x)
+                v1 = (vel[i] + dt / m * (f_in[i] - k * off[i])) / (1.0 + dt * B[i] / m + dd * k / m)
+                v1 = lim_v if v1 > lim_v else (-lim_v if v1 < -lim_v else v1)
+                x1 = off[i] + v1 * dt
+                off[i] = lim_x if x1 > lim_x else (-lim_x if x1 < -lim_x else x1)
                 vel[i] = v1
         else:
             off[0] = off[1] = off[2] = 0.0
@@ -300,9 +301,10 @@ class AdmittanceController:
         cut = self._set_bounded(dt, prev, (tx, ty, tz))
         if self.enabled and (cut or into_tissue is not None):
             sp = self.p_setpoint
-            for i in range(3):
-                off[i] = _clip(sp[i] - p_ref[i], lim_x)
-        self._p_ref_prev = [p_ref[0], p_ref[1], p_ref[2]]
+            for i in (0, 1, 2):
+                x1 = sp[i] - p_ref[i]
+                off[i] = lim_x if x1 > lim_x else (-lim_x if x1 < -lim_x else x1)
+        self._p_ref_prev = p_ref
 
     def _move(self, dt: float, prev: Vec3, v: Vec3) -> None:
         target = (prev[0] + v[0] * dt, prev[1] + v[1] * dt, prev[2] + v[2] * dt)
@@ -317,12 +319,13 @@ class AdmittanceController:
         lo = c.workspace_min_m
         hi = c.workspace_max_m
         cut = False
-        for i in range(3):
+        for i in (0, 1, 2):
             want = target[i] - prev[i]
-            d = _clip(want, step)
+            d = step if want > step else (-step if want < -step else want)
             x = prev[i] + d
             y = lo[i] if x < lo[i] else (hi[i] if x > hi[i] else x)
-            cut = cut or d != want or y != x
+            if d != want or y != x:
+                cut = True
             sp[i] = y
         return cut
 

@@ -160,6 +160,19 @@ class ButterworthLowPass:
 
     def step(self, x0: float, x1: float, x2: float) -> tuple[float, float, float]:
         """Filter one 3-channel sample; returns the 3 outputs."""
+        if len(self._coef) == 1:  # one section (order <= 2): unrolled, the same arithmetic
+            b0, b1, b2, a1, a2 = self._coef[0]
+            za, zb, zc = self._z
+            y0 = b0 * x0 + za[0]
+            za[0] = b1 * x0 - a1 * y0 + za[1]
+            za[1] = b2 * x0 - a2 * y0
+            y1 = b0 * x1 + zb[0]
+            zb[0] = b1 * x1 - a1 * y1 + zb[1]
+            zb[1] = b2 * x1 - a2 * y1
+            y2 = b0 * x2 + zc[0]
+            zc[0] = b1 * x2 - a1 * y2 + zc[1]
+            zc[1] = b2 * x2 - a2 * y2
+            return y0, y1, y2
         out = [x0, x1, x2]
         for ch in range(3):
             x = out[ch]
