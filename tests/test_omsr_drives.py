@@ -70,3 +70,13 @@ def test_rest_is_an_exact_fixed_point_and_bad_setpoints_raise() -> None:
         d.servo_jp([math.nan, 0, 0, 0, 0])
     with pytest.raises(ValueError, match="q0"):
         JointDrives(default_drive_params(), [0.0, 0.0])
+
+
+def test_drives_and_robot_implement_the_joint_drives_protocol() -> None:
+    from vitreo.devices.protocols import JointDrives as JointDrivesProtocol
+    from vitreo.kinematics.omsr import OmsrGeometry
+    from vitreo.sim.omsr_robot import OmsrRobot, PlantErrors
+
+    d = JointDrives(default_drive_params(), Q0)
+    robot = OmsrRobot(PlantErrors.none(OmsrGeometry(), default_drive_params()), Q0)
+    assert isinstance(d, JointDrivesProtocol) and isinstance(robot, JointDrivesProtocol)

@@ -10,6 +10,7 @@ Each layer that needs a device adds its Protocol here; the cross-cutting ones ar
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -146,3 +147,25 @@ class EyeRotator(Protocol):
     def command_rotation(self, angles_rad: tuple[float, float, float]) -> None: ...
 
     def measured_rotation(self) -> FloatArray: ...
+
+
+# --- OmSR joint drives (issue 3, paper 000) -----------------------------------------------------
+
+
+@runtime_checkable
+class JointDrives(Protocol):
+    """A set of position-controlled joint drives (CRTK names; SI units, m or rad per joint).
+
+    ``servo_jp`` sets the position setpoints (a non-finite value raises ``ValueError``);
+    ``measured_jp`` / ``measured_jv`` are the encoder positions and speeds. Implemented by
+    :class:`vitreo.sim.omsr_drives.JointDrives` and :class:`vitreo.sim.omsr_robot.OmsrRobot`
+    (actuated ``[dl_d, Phi, R, Theta, gamma]``).
+    """
+
+    def servo_jp(self, setpoint: Sequence[float]) -> None: ...
+
+    @property
+    def measured_jp(self) -> list[float]: ...
+
+    @property
+    def measured_jv(self) -> list[float]: ...
