@@ -64,7 +64,7 @@ class SamplingConfig(StrictModel):
     """
 
     points_between: int = Field(20, ge=0, le=200)
-    samples_per_base: int = Field(8, ge=1, le=1000)
+    samples_per_base: int = Field(12, ge=1, le=1000)
     translation_noise_m: list[float] = Field(default_factory=lambda: [2e-4, 6e-4, 1.5e-3])
     rotation_noise_rad: list[float] = Field(default_factory=lambda: [3e-3, 1e-2, 3e-2])
     n_triples: int = Field(70_000, ge=3, le=5_000_000)
