@@ -399,6 +399,18 @@ class OmsrPositionController:
         th = theta_gamma[0]
         key = (ref[0], ref[1], ref[2], th)
         quiet = idle and observation is None and key == self._ik_key
+        under, holding = self._under, self._holding
+        if (
+            quiet
+            and self._out[4] == theta_gamma[1]
+            and under[0] == 0.0
+            and under[1] == 0.0
+            and under[2] == 0.0
+            and not (holding[0] or holding[1] or holding[2])
+        ):
+            # nothing to recompute: the same joint command as last tick
+            self._quiescent = True
+            return list(self._out)
         if key != self._ik_key:
             try:
                 rod, phi, r, ok = self.model.inverse(ref[0], ref[1], ref[2], th)
