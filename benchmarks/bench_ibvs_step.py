@@ -66,8 +66,12 @@ def run(quick: bool) -> dict[str, Any]:
 
     L = np.random.default_rng(0).normal(size=(1, 14, 6))
     classical = ClassicalIBVS(ClassicalIBVSConfig(), values[valid][-1:], L)
-    meas = [FeatureMeasurement(FeatureVector(v, True), 0.0) for v in values[valid]]
-    ms_classical = _median_ms(lambda m: classical.step(0.02, m), meas, repeats)
+    vectors = [FeatureVector(v, True) for v in values[valid]]
+
+    def classical_step(f: FeatureVector) -> None:  # fresh stamp: time the live path, not a hold
+        classical.step(0.02, FeatureMeasurement(f, classical.time_s + 0.02))
+
+    ms_classical = _median_ms(classical_step, vectors, repeats)
     return {
         "ms_per_step": ms_smc,
         "p_ms_per_step": ms_p,
