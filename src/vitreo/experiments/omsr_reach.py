@@ -279,7 +279,7 @@ class _World:
                 last_corr, last_used = n_corr, n_used
             if not measuring:
                 done = (
-                    not ctrl.status.ref_moving and robot.at_rest() and calm_frames >= need_calm
+                    calm_frames >= need_calm and not ctrl.status.ref_moving and robot.at_rest()
                 ) or k >= max_ticks
                 if done:
                     measuring = True

@@ -157,6 +157,8 @@ class JointDrives:
     def servo_jp(self, setpoint: Sequence[float]) -> None:
         """New position setpoints (u), one per joint. Non-finite values raise ValueError."""
         sp = self._sp
+        if type(setpoint) is list and setpoint == sp:  # unchanged (NaN never equals itself)
+            return
         rest = self._rest
         for i in range(self.n):
             s = setpoint[i]

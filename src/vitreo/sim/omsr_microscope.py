@@ -59,6 +59,8 @@ class IdealMicroscope:
             raise ValueError(f"T_cam_robot must be a finite (4, 4) matrix, got shape {T.shape}")
         self._camera = camera
         self.T_cam_robot = T
+        self._R = [[float(T[i, j]) for j in range(3)] for i in range(3)]
+        self._t = [float(T[i, 3]) for i in range(3)]
         self.tool_state = tool_state
         self.rate_hz = float(rate_hz)
         self.latency_s = float(latency_s)
@@ -91,16 +93,23 @@ class IdealMicroscope:
     def _frame(self, k: int, camera: PinholeCamera) -> TipObservation:
         t = k / self.rate_hz
         p = self.tool_state(t).p_tip
-        T = self.T_cam_robot
-        p_cam = T[:3, :3] @ p + T[:3, 3]
-        if not p_cam[2] > 1e-9:
+        R, tr = self._R, self._t
+        x, y, z = float(p[0]), float(p[1]), float(p[2])
+        xc = R[0][0] * x + R[0][1] * y + R[0][2] * z + tr[0]
+        yc = R[1][0] * x + R[1][1] * y + R[1][2] * z + tr[1]
+        zc = R[2][0] * x + R[2][1] * y + R[2][2] * z + tr[2]
+        if not zc > 1e-9:
             return TipObservation.lost(t, camera)
-        uv = camera.project(p_cam)
+        K = camera.K
+        u = (K[0, 0] * xc + K[0, 1] * yc) / zc + K[0, 2]
+        v = K[1, 1] * yc / zc + K[1, 2]
         if self.pixel_noise_px > 0:
-            uv = uv + self._rng.normal(0.0, self.pixel_noise_px, 2)
-        if not bool(camera.in_image(uv)):
+            n = self._rng.normal(0.0, self.pixel_noise_px, 2)
+            u += n[0]
+            v += n[1]
+        if not (-0.5 <= u <= camera.width - 0.5 and -0.5 <= v <= camera.height - 0.5):
             return TipObservation.lost(t, camera)
-        return TipObservation(uv, 1.0, True, t, camera)
+        return TipObservation(np.array([u, v]), 1.0, True, t, camera)
 
     def poll(self, t_s: float) -> TipObservation | None:
         """Newest observation available by ``t_s`` (exposure + latency), None if nothing new.

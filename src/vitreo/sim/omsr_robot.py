@@ -180,10 +180,15 @@ class OmsrRobot:
 
     def step(self) -> None:
         """Advance one drive period."""
-        self.drives.step()
+        drives = self.drives
+        was_at_rest = drives.at_rest()
+        drives.step()
         self._k += 1
         self.t_s = self._k * self.dt
-        self._hist[self._k % self._n_hist] = tuple(self.drives._load)
+        n = self._n_hist
+        # at rest the load does not move: the previous entry (the same tuple) is reused
+        load = self._hist[(self._k - 1) % n] if was_at_rest else tuple(drives._load)
+        self._hist[self._k % n] = load
 
     def advance_at_rest(self, n: int) -> None:
         """Exactly ``n`` calls of :meth:`step` while every drive is at rest on an unchanged
