@@ -320,7 +320,8 @@ def compute_tables(
                 navigate(fac, f"{name}, start {k}", seed + k) for k in range(config.start_seeds)
             ]
             starts[name] = summarise_starts(runs)
-        tables.rows["table1_starts"] = starts
+        if config.start_seeds:
+            tables.rows["table1_starts"] = starts
     p01_row: dict[str, Any] | None = None
     if "table2" in wanted:
         p01_row = navigate(learned(proposed, "p", config.ablation_p_gain), "w/o robust (P 0.1)")
