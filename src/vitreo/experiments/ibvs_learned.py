@@ -318,6 +318,7 @@ class SmcDesign:
     identified: FirstOrderModel
     tuning: RobustTuning
     problem: TuningProblem
+    free_fit: FirstOrderModel | None = None
 
     def law(self, config: ServoTuningConfig) -> QuasiSlidingModeLaw:
         f = config.sysid_feature
@@ -338,6 +339,8 @@ class SmcDesign:
             "worst_case_a": self.tuning.worst_a,
             "worst_case_b": self.tuning.worst_b,
             "y0": self.problem.y0,
+            "fitted_a": [float(v) for v in (self.free_fit or self.identified).a],
+            "fitted_b": [float(v) for v in (self.free_fit or self.identified).b],
         }
 
 
@@ -348,9 +351,14 @@ def identify_and_tune(
     rng: np.random.Generator,
     y0: float | None = None,
 ) -> SmcDesign:
-    """Step experiment -> first-order fit per feature -> min-max ``eta``, ``Delta`` (eq. 6)."""
+    """Step experiment -> first-order fit per feature -> min-max ``eta``, ``Delta`` (eq. 6).
+
+    The unconstrained fit ``(a, b)`` is always kept (``free_fit``, reported as ``fitted_a``,
+    ``fitted_b``); with ``pole = "integrator"`` the law uses ``a = 1`` and ``b`` refitted alone.
+    """
     exp = step_experiment(model, config.scene, config.path, config.sampling, tuning, rng)
     identified = fit_first_order(exp.y, exp.u)
+    free_fit = identified
     f = tuning.sysid_feature
     a_hat, b_hat = float(identified.a[f]), float(identified.b[f])
     if tuning.pole == "integrator":
@@ -373,7 +381,7 @@ def identify_and_tune(
         uncertainty=tuning.uncertainty,
     )
     seed = int(rng.integers(0, 2**31 - 1))
-    return SmcDesign(identified, robust_tune(problem, seed=seed), problem)
+    return SmcDesign(identified, robust_tune(problem, seed=seed), problem, free_fit)
 
 
 class LearnedNavigator:
