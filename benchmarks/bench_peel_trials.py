@@ -3,8 +3,9 @@
 Runs seeded peel + insertion trials (compliance on and off, as ``vitreo omsr peel`` does) and
 reports ``real_time_factor`` = simulated s / wall s, goal >= 50. Peer in the same run: the plant
 and the position loop alone (issue-3 ``OmsrRobot`` + ``OmsrPositionController`` + reading the true
-tip, the same number of 1 kHz ticks), i.e. the ceiling any force loop on this plant can reach;
-``share_of_tick_in_plant`` says how much of our tick that floor is.
+tool pose + applying the contact force), replaying the first trial's setpoints and forces: the
+ceiling any force loop on this plant can reach; ``ratio_rtf_ours_over_peer`` is also the share of
+our tick that this floor takes.
 
 Run: ``vitreo bench --only peel_trials --json benchmarks/results/peel_trials.json``.
 """
@@ -13,6 +14,8 @@ from __future__ import annotations
 
 import time
 from typing import Any
+
+import numpy as np
 
 from vitreo.control.omsr_position import OmsrPositionController, PositionLoopConfig
 from vitreo.experiments.omsr_peel import load_peel_config, run_trials
@@ -25,24 +28,25 @@ NAME = "peel_trials"
 GOAL_REAL_TIME_FACTOR = 50.0
 
 
-def _plant_only(ticks: int) -> float:
+def _plant_only(setpoints: np.ndarray, forces: np.ndarray) -> float:
+    """Wall time (s) of the issue-3 plant + position loop alone replaying a trial's setpoints and
+    contact forces (applied along -z), with the true tool pose read every tick as the trial does."""
     kin = OmsrKinematics()
     drives = default_drive_params()
-    robot = OmsrRobot(
-        PlantErrors.none(OmsrGeometry(), drives),
-        [*kin.inverse_actuated([0.0, 0.0, 0.015]).tolist(), 0.0, 0.0],
-        drives,
-    )
+    q0 = [*kin.inverse_actuated(setpoints[0]).tolist(), 0.0, 0.0]
+    robot = OmsrRobot(PlantErrors.none(OmsrGeometry(), drives), q0, drives)
     loop = OmsrPositionController(
         OmsrModel(kin), robot.joint_limits(), PositionLoopConfig(use_vision=False)
     )
     loop.reset(robot.measured_jp)
+    sps = setpoints.tolist()
+    fs = forces.tolist()
     t0 = time.perf_counter()
-    for k in range(ticks):
-        sp = (2e-4 * ((k // 500) % 2), 0.0, 0.015)
+    for sp, f in zip(sps, fs, strict=True):
         robot.servo_jp(loop.step(1e-3, sp, robot.measured_jp, None, (0.0, 0.0)))
         robot.step()
         robot.true_tool_state()
+        robot.apply_external_force((0.0, 0.0, -f))
     return time.perf_counter() - t0
 
 
@@ -51,8 +55,9 @@ def run(quick: bool) -> dict[str, Any]:
     result = run_trials(trials, seed=0, config=load_peel_config())
     rtf = result.simulated_s / result.wall_s
     ticks = int(result.simulated_s * 1000)
-    plant_wall = _plant_only(min(ticks, 20000)) * ticks / min(ticks, 20000)
-    plant_rtf = result.simulated_s / plant_wall
+    ex = result.example_on
+    plant_wall = _plant_only(ex.p_setpoint_m, ex.force_true_N)
+    plant_rtf = float(ex.t_s[-1]) / plant_wall
     return {
         "trials_per_arm": trials,
         "simulated_s": result.simulated_s,
@@ -60,7 +65,6 @@ def run(quick: bool) -> dict[str, Any]:
         "real_time_factor": rtf,
         "us_per_tick": result.wall_s / ticks * 1e6,
         "peer_plant_and_position_loop_real_time_factor": plant_rtf,
-        "share_of_tick_in_plant": plant_wall / result.wall_s,
         "ratio_rtf_ours_over_peer": rtf / plant_rtf,
         "goal_real_time_factor": GOAL_REAL_TIME_FACTOR,
         "meets_goal": rtf >= GOAL_REAL_TIME_FACTOR,
