@@ -91,3 +91,16 @@ def test_the_fbg_tip_sensor_drives_the_same_loop():
     contact = rec.force_true_N > 0.005
     err = np.abs(rec.force_meas_N[contact] - rec.force_true_N[contact])
     assert np.median(err) < 1e-3
+
+
+def test_demo_section_puts_one_trial_beside_the_paper(tmp_path):
+    from rich.console import Console
+
+    from vitreo.experiments.omsr_peel import demo_section
+
+    section = demo_section(tmp_path, np.random.default_rng(0), Console())
+    rows = {r[0]: r for r in section.tables[0].rows}
+    assert rows["force median (mN)"][1] == pytest.approx(14.2)  # the paper's column
+    assert rows["violations > 60 mN"][2] == 0  # compliance on
+    assert all(p.exists() for p in section.figures)
+    assert "vitreo omsr peel" in section.command
