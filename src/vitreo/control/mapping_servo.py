@@ -221,13 +221,6 @@ class MappingServo:
         self.faulted = False
         self.fault_count = 0
 
-    def set_target(self, s_target: ArrayLike) -> None:
-        """Change the target (next path node) without clearing the fault state."""
-        s = np.asarray(s_target, dtype=float)
-        if s.shape != self.normaliser.mean.shape or not np.all(np.isfinite(s)):
-            raise ValueError(f"target features must be finite with shape {s.shape}")
-        self._z_target = self.normaliser.normalise(s)
-
     def _hold(self, reason: str, n: int, error: FloatArray | None = None) -> ServoCommand:
         self.fault_count += 1
         self._consecutive_faults += 1
