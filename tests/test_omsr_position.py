@@ -190,3 +190,52 @@ def test_backlash_lead_and_one_sided_approach() -> None:
     assert np.all(np.diff(r[i_min:]) >= 0)  # and came back up monotonically
     assert r[-1] == pytest.approx(target_r + bl[2] / 2, abs=1e-9)  # ends with the lead
     assert ctrl.output_estimate(jp)[2] == pytest.approx(target_r, abs=1e-9)
+
+
+def _move(p0, p1, ticks=1500):
+    from vitreo.kinematics.omsr import OmsrGeometry
+    from vitreo.sim.omsr_robot import OmsrRobot, PlantErrors
+
+    drives = default_drive_params()
+    bl = tuple(p.backlash for p in drives[:3])
+    robot = OmsrRobot(
+        PlantErrors(
+            OmsrGeometry(),
+            0.0,
+            0.0,
+            0.0,
+            (0.0, 0.0),
+            tuple(p.backlash for p in drives),
+            np.zeros((3, 3)),
+        ),
+        jp_at(p0),
+        drives,
+    )
+    ctrl = OmsrPositionController(
+        MODEL,
+        robot.joint_limits(),
+        PositionLoopConfig(
+            use_vision=False, backlash_compensation=bl, unidirectional_approach=True
+        ),
+    )
+    ctrl.reset(robot.measured_jp)
+    tips = []
+    for _ in range(ticks):
+        robot.servo_jp(ctrl.step(1e-3, p1, robot.measured_jp))
+        robot.step()
+        tips.append(robot.true_tip())
+    return np.array(tips)
+
+
+def test_true_tip_overshoot_bounds_on_the_plant() -> None:
+    """Advancing (R grows, toward the retina): no overshoot beyond 0.5 um. Retracting: the
+    one-sided approach pulls back further by at most 1.5 R dead bands (+ 0.5 um), then returns."""
+    p0, p1 = np.array([0.0, 0.0, 0.0105]), np.array([0.0, 0.0, 0.0115])
+    fwd = _move(p0, p1)
+    u = (p1 - p0) / np.linalg.norm(p1 - p0)
+    assert ((fwd - p1) @ u).max() <= 0.5e-6
+    assert np.linalg.norm(fwd[-1] - p1) < 0.5e-6
+    back = _move(p1, p0)
+    beyond = ((back - p0) @ -u).max()
+    assert 20e-6 < beyond <= 1.5 * 30e-6 + 0.5e-6 + 1e-7
+    assert np.linalg.norm(back[-1] - p0) < 0.5e-6
