@@ -66,9 +66,7 @@ class OmsrGeometry(StrictModel):
     l4_m: float = Field(0.030, gt=0.0, le=1.0, description="link l4 (m)")
     l5_m: float = Field(0.015, gt=0.0, le=1.0, description="link l5 (m)")
     l7_m: float = Field(0.040, gt=0.0, le=1.0, description="link l7 (m)")
-    l11_m: float = Field(
-        0.050, gt=0.0, le=1.0, description="rod length at dl_d = 0 (m)"
-    )
+    l11_m: float = Field(0.050, gt=0.0, le=1.0, description="rod length at dl_d = 0 (m)")
     alpha_rad: float = Field(math.radians(60.0), gt=0.0, lt=math.pi, description="angle alpha")
     psi_offset_rad: float = Field(math.pi, ge=-TWO_PI, le=TWO_PI, description="eq.(7) -> Psi")
     rod_stroke_m: tuple[float, float] = (0.0, 0.025)
