@@ -5,11 +5,13 @@ ToolState` (origin at the closed tip, +z along the shaft toward the RCM, +x in t
 plane):
 
 * the shaft (tube): radius 0.25 mm, from the jaw hinge at ``z = jaw_length`` up the +z axis;
-* two jaws, each a cone tapering from the hinge (side by side inside the tube, at ``x = +-0.9 r_b``)
-  to a rounded tip of radius ``r_t`` at ``x = +-r_t``, ``z = 0``: closed jaws meet at the origin.
-  Opening ``gamma`` rotates each jaw by ``gamma / 2`` about the tool y axis through its hinge, away
-  from the other, so the tool-frame origin stays the *closed* tip (the ToSF of the kinematics), and
-  with open jaws it lies between the jaw tips, ``L (1 - cos(gamma/2))`` below their midpoint.
+* two jaws, each a half cone (semicircular cross-section, flat grasping face in the tool's y-z
+  plane) tapering from radius ``r_b`` at the hinge (on the axis at ``z = jaw_length``) to ``r_t``
+  at the tip (``z = 0``): closed, they form one round taper whose point is the origin. The seam
+  between them is drawn as a thin dark line. Opening ``gamma`` rotates each jaw by ``gamma / 2``
+  about the tool y axis through the hinge, away from the other, so the tool-frame origin stays the
+  *closed* tip (the ToSF of the kinematics); with open jaws it is the empty point between the jaw
+  tips, ``L (1 - cos(gamma/2))`` beyond their midpoint.
 
 Rotation about the shaft (Theta) is the tool frame's own rotation about z: it turns the opening
 plane. Lengths are SI (m); the defaults are those of a typical 25 G ILM forceps.
@@ -27,12 +29,16 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class Cone:
-    """A truncated cone from ``p0`` (radius ``r0``) to ``p1`` (radius ``r1``); points (3,) in m."""
+    """A truncated cone from ``p0`` (radius ``r0``) to ``p1`` (radius ``r1``); points (3,) in m.
+
+    With ``half_dir`` (3,) set, only the half on that side of the axis (a half cone: a jaw).
+    """
 
     p0: FloatArray
     p1: FloatArray
     r0: float
     r1: float
+    half_dir: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -42,7 +48,7 @@ class ForcepsGeometry:
     shaft_radius_m: float = 0.25e-3
     shaft_length_m: float = 6.0e-3
     jaw_length_m: float = 1.0e-3
-    jaw_base_radius_m: float = 0.11e-3
+    jaw_base_radius_m: float = 0.17e-3
     jaw_tip_radius_m: float = 0.02e-3
 
     def __post_init__(self) -> None:
@@ -71,14 +77,13 @@ class ForcepsGeometry:
             )
         ]
         rb, rt = self.jaw_base_radius_m, self.jaw_tip_radius_m
+        hinge = np.array([0.0, 0.0, L])
         for s in (-1.0, 1.0):
-            hinge = np.array([s * 0.9 * rb, 0.0, L])
-            tip_closed = np.array([s * rt, 0.0, 0.0])
             theta = -s * jaw_opening_rad / 2.0
             c, sn = np.cos(theta), np.sin(theta)
-            v = tip_closed - hinge
-            v_rot = np.array([c * v[0] + sn * v[2], v[1], -sn * v[0] + c * v[2]])
-            cones.append(Cone(hinge, hinge + v_rot, rb, rt))
+            rot = np.array([[c, 0.0, sn], [0.0, 1.0, 0.0], [-sn, 0.0, c]])
+            tip = hinge + rot @ np.array([0.0, 0.0, -L])
+            cones.append(Cone(hinge, tip, rb, rt, rot @ np.array([s, 0.0, 0.0])))
         return cones
 
     def jaw_tips(self, jaw_opening_rad: float) -> FloatArray:

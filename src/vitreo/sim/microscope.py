@@ -142,7 +142,13 @@ def _circle_points(cone: Cone, n: int = _CIRCLE_POINTS) -> FloatArray:
     e1 = np.cross(axis, helper)
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(axis, e1)
-    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    if cone.half_dir is not None:
+        e1 = cone.half_dir - axis * (cone.half_dir @ axis)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(axis, e1)
+        a = np.linspace(-np.pi / 2, np.pi / 2, n)
+    else:
+        a = np.linspace(0, 2 * np.pi, n, endpoint=False)
     ring = np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2
     return np.vstack([cone.p0 + cone.r0 * ring, cone.p1 + cone.r1 * ring])
 
@@ -261,6 +267,22 @@ class MicroscopeRenderer:
         cones = self.forceps.cones(tool.jaw_opening_rad, max(length, 1e-4))
         return [Cone(R @ c.p0 + t, R @ c.p1 + t, c.r0, c.r1) for c in cones]
 
+    def _draw_seam(self, tool: ToolState, seam: NDArray[np.uint8], origin: tuple[int, int]) -> None:
+        """The dark line between closed jaws, on the jaw surface facing the camera (1.5 px)."""
+        if tool.jaw_opening_rad > 1e-3:
+            return  # open jaws: the faces are apart, their edges are the silhouette
+        T = self.T_cam_tool(tool)
+        R, t = T[:3, :3], T[:3, 3]
+        y_cam = R[:, 1]
+        side = -1.0 if y_cam[2] > 0 else 1.0  # the +-y surface line nearer the camera
+        f = self.forceps
+        z = np.linspace(0.0, f.jaw_length_m, 12)
+        r = f.jaw_tip_radius_m + (f.jaw_base_radius_m - f.jaw_tip_radius_m) * z / f.jaw_length_m
+        pts = np.column_stack([np.zeros_like(z), side * r, z]) @ R.T + t
+        uv = self.camera.project(pts) - np.asarray(origin, dtype=float)
+        poly = np.round(np.clip(uv, -2.0e5, 2.0e5) * (1 << SHIFT_BITS)).astype(np.int32)
+        cv2.polylines(seam, [poly], False, 255, 2, cv2.LINE_AA, SHIFT_BITS)
+
     def _light_cam(self) -> FloatArray:
         c = self.config
         return np.array(
@@ -357,6 +379,7 @@ class MicroscopeRenderer:
         # the tool: coverage and highlight stripe
         alpha = np.zeros((wh, ww), np.uint8)
         highlight = np.zeros((wh, ww), np.uint8)
+        seam = np.zeros((wh, ww), np.uint8)
         light_dir = self._light_cam() - tip_cam
         for cone in cones:
             pts = _circle_points(cone)
@@ -373,10 +396,11 @@ class MicroscopeRenderer:
                 0.3 * cone.r1,
             )
             _fill_hull(highlight, cam.project(_circle_points(stripe, 24)), origin)
+        self._draw_seam(tool, seam, origin)
         a = alpha.astype(np.float32) / 255.0
         hl = highlight.astype(np.float32) / 255.0 * a
         tool_rgb = np.asarray(self.config.tool_bgr, np.float32)
-        shade = illum * (1.0 + self.config.highlight_gain * hl)
+        shade = illum * (1.0 + self.config.highlight_gain * hl) * (1.0 - 0.5 * seam / 255.0)
         premult = a[..., None] * shade[..., None] * tool_rgb
         if sigma > 0.3:
             a = self._gauss(a, sigma)
