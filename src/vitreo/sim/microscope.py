@@ -472,9 +472,8 @@ class RenderedMicroscope:
     Same arguments as the ideal microscope (``camera, T_cam_robot, tool_state(t) -> ToolState,
     rate_hz, latency_s, pixel_noise_px, rng``) plus ``tracker`` (default: our
     :class:`~vitreo.sensing.tracking.RoiTemplateTracker`) and the renderer's ``config``.
-    ``pixel_noise_px`` is the sensor noise here: it sets nothing on the reported pixel (the error
-    comes out of rendering + tracking); it is accepted for interchangeability and ignored unless
-    positive, in which case it is added as Gaussian noise to the tracked pixel.
+    ``pixel_noise_px`` is accepted for interchangeability with the ideal microscope and not used:
+    here the pixel error comes out of rendering (sensor noise, blur) and tracking.
 
     The first frame starts the track at the true tip pixel (the operator's click on the tip); each
     later frame is tracked. When the tracker offers ``roi_request()``, only that window of the
@@ -558,9 +557,6 @@ class RenderedMicroscope:
         else:
             obs = self.tracker.track(frame)
             obs = TipObservation(obs.uv, obs.confidence, obs.ok, t, cam)
-        if obs.ok and self.pixel_noise_px > 0:
-            uv = obs.uv + self._rng.normal(0.0, self.pixel_noise_px, 2)
-            obs = TipObservation(uv, obs.confidence, True, t, cam)
         return obs
 
     def poll(self, t_s: float) -> TipObservation | None:
