@@ -36,6 +36,7 @@ COMMAND_MODULES: list[str] = [
     "omsr_peel",
     "ibvs_train",
     "ibvs_tables",
+    "track",
 ]
 
 
