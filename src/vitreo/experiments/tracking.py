@@ -116,7 +116,7 @@ def score(run: TrackRun, fx_px: float) -> dict[str, float | None]:
         "p95_error_um": stat(err_um, lambda a: np.percentile(a, 95)),
         "loss_rate": float((run.visible & ~run.ok).sum() / n_vis) if n_vis else None,
         "false_report_rate": float((~run.visible & run.ok).sum() / n_hidden) if n_hidden else None,
-        "fps": len(run.track_s) / total_s if total_s > 0 else math.inf,
+        "fps": len(run.track_s) / total_s if total_s > 0 else None,
         "frames": len(run.track_s),
         "scored_frames": int(sel.sum()),
     }
