@@ -342,6 +342,13 @@ class RoiTemplateTracker:
         if self._tip is None:
             return None
         x0, y0, x1, y1 = self._tip.window(self._lost_frames + 1 if self._lost else None)
+        if self._context is not None:  # the context check reads a larger window at the tip
+            th, tw = self._context.shape
+            u, v = self._tip.uv + self._tip.velocity
+            r = max(tw, th) // 2 + self.config.search_margin_px + 2
+            h, w = self._shape
+            x0, y0 = min(x0, max(int(u) - r, 0)), min(y0, max(int(v) - r, 0))
+            x1, y1 = max(x1, min(int(u) + r + 2, w)), max(y1, min(int(v) + r + 2, h))
         return x0, y0, x1 - x0, y1 - y0
 
     def track(self, frame: Frame) -> TipObservation:

@@ -13,7 +13,8 @@ depth, which is also the focal plane (defocus grows as the tip leaves it). Names
 * ``glints``: drift with 1-3 specular glints near the tip on half of the frames;
 * ``partial_occlusion``: drift while a semi-transparent floater crosses the tip region;
 * ``full_occlusion`` (test): an opaque occluder hides the tip in the middle third of the frames;
-* ``leave_view`` (test): the tip leaves the image sideways and does not come back.
+* ``leave_view`` (test): still for a third of the frames, then the tip leaves the image
+  sideways (0.75 of its width) and does not come back.
 
 The first six are the benchmark's (:data:`BENCHMARK_SEQUENCES`).
 """
@@ -132,8 +133,8 @@ def make_sequence(
         theta = np.pi * _smooth(n)
     elif name == "leave_view":
         side = np.array([camera.width, camera.height]) * camera.pixel_footprint(START_DEPTH_M)
-        positions = p0 + _smooth(n)[:, None] * np.array([0.9 * side[0], 0.0, 0.0])
-        positions[: n // 3] = p0
+        ramp = np.concatenate([np.zeros(n // 3), _smooth(n - n // 3)])
+        positions = p0 + ramp[:, None] * np.array([0.75 * side[0], 0.0, 0.0])
     tools = [
         ToolState(tool_pose(positions[k], rcm, float(theta[k])), float(gamma[k])) for k in range(n)
     ]
