@@ -4,7 +4,9 @@ The whole 50-point experiment of ``vitreo omsr reach`` (20-pose start-up registr
 identification, open loop, closed loop; 1 kHz drives and controller, 60 Hz microscope), seed 0:
 ``real_time_factor`` = simulated time / wall time; goal >= 100. ``cpu_real_time_factor`` uses the
 process's CPU time instead (less sensitive to the other jobs on a shared machine; informative
-only, the goal is on wall time). ``--quick``: 10 points.
+only, the goal is on wall time). ``--quick``: 10 points. The plant's drives are compiled (numba):
+the one-time load of the compiled kernel (``jit_warm_up_s``, about 0.3 s from numba's cache) is
+done before the clocks start and reported separately.
 
 Peer in the same run: the same experiment with the quiescent shortcut disabled (every 1 kHz tick
 stepped one by one; the results are bit-identical, see ``tests/test_omsr_reach.py``):
@@ -23,6 +25,7 @@ import numpy as np
 
 from vitreo.experiments import omsr_reach
 from vitreo.experiments.omsr_reach import ReachConfig, run_reach
+from vitreo.sim import omsr_drives_kernel
 
 NAME = "omsr_reach"
 GOAL_REAL_TIME_FACTOR = 100.0
@@ -47,6 +50,7 @@ def _timed(cfg: ReachConfig, skip: bool) -> tuple[float, float, float]:
 
 def run(quick: bool) -> dict[str, Any]:
     cfg = ReachConfig(points=10 if quick else 50)
+    jit_s = omsr_drives_kernel.warm_up()  # one-time load of the compiled drives, not timed
     sim, wall, cpu = _timed(cfg, True)
     psim, pwall, _ = _timed(cfg, False)
     rtf, prtf = sim / wall, psim / pwall
@@ -55,6 +59,7 @@ def run(quick: bool) -> dict[str, Any]:
         "simulated_s": sim,
         "wall_s": wall,
         "real_time_factor": rtf,
+        "jit_warm_up_s": jit_s,
         "cpu_real_time_factor": sim / cpu,
         "peer_real_time_factor": prtf,
         "ratio_ours_over_peer": rtf / prtf,

@@ -206,7 +206,10 @@ class _World:
             from vitreo.sim.microscope import RenderedMicroscope
 
             return RenderedMicroscope(self.camera, self.T_true, self.robot.tool_state, **kwargs)
-        return IdealMicroscope(self.camera, self.T_true, self.robot.tool_state, **kwargs)
+        robot = self.robot
+        return IdealMicroscope(
+            self.camera, self.T_true, robot.tool_state, tip_position=robot.tip_at, **kwargs
+        )
 
     def restart(self) -> None:
         """Same robot, back at home, time 0; a fresh microscope clock."""

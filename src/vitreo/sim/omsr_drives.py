@@ -27,9 +27,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
 from pydantic import Field
 
 from vitreo.config import StrictModel
+from vitreo.sim import omsr_drives_kernel as kernel
 
 
 class DriveParams(StrictModel):
@@ -87,8 +89,11 @@ def default_drive_params() -> list[DriveParams]:
     ]  # fmt: skip
 
 
-class JointDrives:
-    """A bank of simulated joint drives stepped together at ``dt`` (default 1 ms).
+class ReferenceJointDrives:
+    """A bank of simulated joint drives stepped together at ``dt`` (default 1 ms), in plain Python.
+
+    The pure-Python reference of the compiled :class:`JointDrives` (same API, same results bit for
+    bit; ``tests/test_omsr_drives.py`` compares them on random setpoint sequences).
 
     CRTK signals: :meth:`servo_jp` sets the position setpoints, :attr:`measured_jp` /
     :attr:`measured_jv` are what the encoders report (motor side); :attr:`load_jp` is the true
@@ -183,6 +188,10 @@ class JointDrives:
         """True output positions after the backlash (u); the simulation's ground truth."""
         return list(self._load)
 
+    def load_tuple(self) -> tuple[float, ...]:
+        """:attr:`load_jp` as a tuple (u)."""
+        return tuple(self._load)
+
     @property
     def setpoint_jp(self) -> list[float]:
         return list(self._sp)
@@ -276,3 +285,99 @@ class JointDrives:
                 rest[i] = True
             vest[i] = ve
             cur[i] = c
+
+
+class JointDrives(ReferenceJointDrives):
+    """The drives of :class:`ReferenceJointDrives` with the per-period update compiled
+    (:mod:`vitreo.sim.omsr_drives_kernel`, numba): same constructor, CRTK signals and results bit
+    for bit, about ten times cheaper per moving period.
+
+    The state lives in one float64 array (``omsr_drives_kernel.N_STATE`` x n); the setpoints are
+    mirrored in a Python list so that an unchanged ``servo_jp`` costs one list comparison.
+    """
+
+    def reset(self, q0: Sequence[float]) -> None:
+        """Put every drive at rest at ``q0`` (u), setpoints there, load centred in its dead band."""
+        if len(q0) != self.n or not all(math.isfinite(float(x)) for x in q0):
+            raise ValueError(f"q0 must be {self.n} finite values, got {list(q0)}")
+        xm = [float(x) for x in q0]
+        enc = [round(x / r) * r for x, r in zip(xm, self._res, strict=True)]
+        self._sp = list(enc)
+        P = np.empty((kernel.N_COEF, self.n))
+        for row, values in (
+            (kernel.RES, self._res),
+            (kernel.KP, self._kp),
+            (kernel.VMAX, self._vmax),
+            (kernel.KI, self._ki_dt),
+            (kernel.KV, self._kv),
+            (kernel.IMAX, self._imax),
+            (kernel.CA, self._cur_a),
+            (kernel.KT, self._kt),
+            (kernel.COUL, self._coul),
+            (kernel.ACC, self._acc_dt),
+            (kernel.VISC, self._visc),
+            (kernel.HB, self._half_bl),
+            (kernel.VFA, self._vf_a),
+        ):
+            P[row] = values
+        S = np.zeros((kernel.N_STATE, self.n))
+        S[kernel.XM] = xm
+        S[kernel.LOAD] = xm
+        S[kernel.ENC] = enc
+        S[kernel.SP] = enc
+        S[kernel.REST] = 1.0
+        self._P = P
+        self._S = S
+        self._sp_row = S[kernel.SP]
+        self._rest_row = S[kernel.REST]
+        self._all_rest = True
+
+    def servo_jp(self, setpoint: Sequence[float]) -> None:
+        """New position setpoints (u), one per joint. Non-finite values raise ValueError."""
+        sp = self._sp
+        if type(setpoint) is list and setpoint == sp:  # unchanged (NaN never equals itself)
+            return
+        sp_row, rest_row = self._sp_row, self._rest_row
+        for i in range(self.n):
+            s = setpoint[i]
+            if s != sp[i]:  # NaN compares unequal, so it is checked here
+                if not math.isfinite(s):
+                    raise ValueError(f"servo_jp[{i}] ({self.params[i].name}) = {s}: not finite")
+                s = float(s)
+                sp[i] = s
+                sp_row[i] = s
+                rest_row[i] = 0.0
+                self._all_rest = False
+
+    @property
+    def _xm(self) -> list[float]:
+        """Motor positions (u), simulation only (the reference's list, as a copy)."""
+        return self._S[kernel.XM].tolist()
+
+    @property
+    def measured_jp(self) -> list[float]:
+        """Encoder positions (u), quantised, motor side."""
+        return self._S[kernel.ENC].tolist()
+
+    @property
+    def measured_jv(self) -> list[float]:
+        """Filtered encoder speeds (u/s)."""
+        return self._S[kernel.VEST].tolist()
+
+    @property
+    def load_jp(self) -> list[float]:
+        """True output positions after the backlash (u); the simulation's ground truth."""
+        return self._S[kernel.LOAD].tolist()
+
+    def load_tuple(self) -> tuple[float, ...]:
+        """:attr:`load_jp` as a tuple (u)."""
+        return tuple(self._S[kernel.LOAD].tolist())
+
+    def at_rest(self) -> bool:
+        """True when every drive sits still on its setpoint (its update is the identity)."""
+        return self._all_rest
+
+    def step(self) -> None:
+        """Advance every drive by one period ``dt`` (compiled)."""
+        if not self._all_rest:
+            self._all_rest = kernel.step_drives(self._S, self._P, self.dt)

@@ -14,7 +14,7 @@ pixel. The rendered alternative with the same arguments is
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,6 +36,8 @@ class IdealMicroscope:
         latency_s: exposure-to-availability delay (s).
         pixel_noise_px: standard deviation of Gaussian noise on each pixel coordinate (px).
         rng: the noise generator.
+        tip_position: optional shortcut for ``tool_state(t).p_tip`` returning the same floats
+            (m, robot frame) without building the pose, e.g. ``OmsrRobot.tip_at``.
     """
 
     def __init__(
@@ -48,6 +50,7 @@ class IdealMicroscope:
         latency_s: float = 0.02,
         pixel_noise_px: float = 0.3,
         rng: np.random.Generator | None = None,
+        tip_position: Callable[[float], Sequence[float]] | None = None,
     ) -> None:
         if not rate_hz > 0 or not latency_s >= 0 or not pixel_noise_px >= 0:
             raise ValueError(
@@ -62,6 +65,7 @@ class IdealMicroscope:
         self._R = [[float(T[i, j]) for j in range(3)] for i in range(3)]
         self._t = [float(T[i, 3]) for i in range(3)]
         self.tool_state = tool_state
+        self._tip_position = tip_position
         self.rate_hz = float(rate_hz)
         self.latency_s = float(latency_s)
         self.pixel_noise_px = float(pixel_noise_px)
@@ -92,7 +96,7 @@ class IdealMicroscope:
 
     def _frame(self, k: int, camera: PinholeCamera) -> TipObservation:
         t = k / self.rate_hz
-        p = self.tool_state(t).p_tip
+        p = self.tool_state(t).p_tip if self._tip_position is None else self._tip_position(t)
         R, tr = self._R, self._t
         x, y, z = float(p[0]), float(p[1]), float(p[2])
         xc = R[0][0] * x + R[0][1] * y + R[0][2] * z + tr[0]

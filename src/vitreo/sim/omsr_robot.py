@@ -181,21 +181,24 @@ class OmsrRobot:
     def step(self) -> None:
         """Advance one drive period."""
         drives = self.drives
-        was_at_rest = drives.at_rest()
-        drives.step()
-        self._k += 1
-        self.t_s = self._k * self.dt
+        k = self._k + 1
+        self._k = k
+        self.t_s = k * self.dt
         n = self._n_hist
-        # at rest the load does not move: the previous entry (the same tuple) is reused
-        load = self._hist[(self._k - 1) % n] if was_at_rest else tuple(drives._load)
-        self._hist[self._k % n] = load
+        if drives.at_rest():
+            # at rest the drives' update is the identity and the load does not move: the
+            # previous history entry (the same tuple) is reused
+            self._hist[k % n] = self._hist[(k - 1) % n]
+        else:
+            drives.step()
+            self._hist[k % n] = drives.load_tuple()
 
     def advance_at_rest(self, n: int) -> None:
         """Exactly ``n`` calls of :meth:`step` while every drive is at rest on an unchanged
         setpoint (the drives' update is then the identity), in one call."""
         if not self.drives.at_rest():
             raise RuntimeError("advance_at_rest needs every drive at rest")
-        load = tuple(self.drives._load)
+        load = self.drives.load_tuple()
         for _ in range(n):
             self._k += 1
             self._hist[self._k % self._n_hist] = load
@@ -204,7 +207,7 @@ class OmsrRobot:
     # ------------------------------------------------------------------ ground truth
     def true_joints(self, load: Sequence[float] | None = None) -> tuple[float, float, float, float]:
         """True [Psi, Phi, R, Theta] of the output side (after backlash and zero offsets)."""
-        ld = self.drives._load if load is None else load
+        ld = self.drives.load_tuple() if load is None else load
         e = self.errors
         psi = self.kinematics.psi_from_rod(ld[0] + e.rod_zero_m)
         return psi, ld[1] + e.phi_zero_rad, ld[2] + e.tool_length_m, ld[3]
@@ -231,7 +234,7 @@ class OmsrRobot:
 
     def true_tool_state(self) -> ToolState:
         """The tool's true pose now (ground truth)."""
-        return self._tool_from_load(self.drives._load)
+        return self._tool_from_load(self.drives.load_tuple())
 
     def true_tip(self) -> FloatArray:
         """(3,) true tip position now (m, robot frame)."""
@@ -243,6 +246,24 @@ class OmsrRobot:
         k = round(t_s / self.dt)
         k = min(max(k, self._k - self._n_hist + 1, 0), self._k)
         return self._tool_from_load(self._hist[k % self._n_hist])
+
+    def tip_at(self, t_s: float) -> tuple[float, float, float]:
+        """The true tip position (m, robot frame) at a past time ``t_s``, as
+        ``tool_state(t_s).p_tip`` (the same floats) without building the pose."""
+        if self._force.any():
+            p = self.tool_state(t_s).p_tip
+            return float(p[0]), float(p[1]), float(p[2])
+        k = round(t_s / self.dt)
+        k = min(max(k, self._k - self._n_hist + 1, 0), self._k)
+        psi, phi, r, theta = self.true_joints(self._hist[k % self._n_hist])
+        x, y, z = self.kinematics.forward3(psi, phi, r)
+        ax, bx = tool_axes(x, y, z, theta)
+        ox, oy = self.errors.shaft_offset_m
+        return (
+            x + ox * ax[0] + oy * bx[0],
+            y + ox * ax[1] + oy * bx[1],
+            z + ox * ax[2] + oy * bx[2],
+        )
 
     def at_rest(self) -> bool:
         return self.drives.at_rest()
