@@ -168,41 +168,61 @@ def run_trial(config: PeelConfig, rng: np.random.Generator, compliance: bool = T
     rec: list[tuple] = []
     faults: list[str] = []
     fx = fy = fz = 0.0
+    fbg = isinstance(sensor, FBGToolSensor)
+    # the world's calls, bound once (the loop below is most of a trial's cost)
+    device_read, teleop_step, sensor_read, pipeline_step = (
+        device.read,
+        teleop.step,
+        sensor.read,
+        pipeline.step,
+    )
+    ctrl_step, position_step = ctrl.step, position.step
+    drives = robot.drives
+    servo_jp, robot_step = drives.servo_jp, robot.step
+    phantom_step, apply_force, set_load = phantom.step, robot.apply_external_force, sensor.set_load
+    feedback, command_force = teleop.feedback_force, device.command_force
+    true_tip, true_jaw = robot.true_tip_xyz, robot.true_jaw_rad
+    rec_append, sqrt = rec.append, math.sqrt
+    n_tools = len(tools)
     for k in range(1, n + 1):
         t = k * dt
-        reading = device.read(t)
-        p_ref, jaw = teleop.step(t, reading)
-        i_dev = min(int(k * device_per_tick), len(tools) - 1)
+        reading = device_read(t)
+        p_ref, jaw = teleop_step(t, reading)
+        i_dev = min(int(k * device_per_tick), n_tools - 1)
         tool = tools[i_dev]
         if tool != "forceps":
             jaw = 0.0
-        est = pipeline.step(t, sensor.read(t))
-        cmd = ctrl.step(dt, p_ref, est)
+        est = pipeline_step(t, sensor_read(t))
+        cmd = ctrl_step(dt, p_ref, est)
         if cmd.fault and (not faults or faults[-1] != cmd.fault):
             faults.append(cmd.fault)
         sp = cmd.p_setpoint
-        robot.servo_jp(position.step(dt, sp, robot.measured_jp, None, (0.0, jaw)))
-        robot.step()
-        ts = robot.true_tool_state()
-        tip = ts.p_tip
-        p_tip = (float(tip[0]), float(tip[1]), float(tip[2]))
-        fx, fy, fz = phantom.step(dt, p_tip, ts.jaw_opening_rad, tool)
-        robot.apply_external_force((fx, fy, fz))
-        sensor.set_load(fx, fy, fz)
-        if isinstance(sensor, FBGToolSensor):
-            sensor.set_tool_pose(ts.T_robot_tool)
-        fm = teleop.feedback_force((est.fx, est.fy, est.fz), cmd.alert)
-        device.command_force(*fm)
+        servo_jp(position_step(dt, sp, drives.measured_jp, None, (0.0, jaw)))
+        robot_step()
+        p_tip = true_tip()
+        px, py, pz = p_tip
+        fx, fy, fz = phantom_step(dt, p_tip, true_jaw(), tool)
+        apply_force((fx, fy, fz))
+        set_load(fx, fy, fz)
+        if fbg:
+            sensor.set_tool_pose(robot.true_tool_state().T_robot_tool)
+        command_force(*feedback((est.fx, est.fy, est.fz), cmd.alert))
         off = cmd.offset
-        rec.append(
+        rec_append(
             (
                 t,
-                *p_ref,
-                *p_tip,
-                *sp,
-                math.sqrt(fx * fx + fy * fy + fz * fz),
+                p_ref[0],
+                p_ref[1],
+                p_ref[2],
+                px,
+                py,
+                pz,
+                sp[0],
+                sp[1],
+                sp[2],
+                sqrt(fx * fx + fy * fy + fz * fz),
                 est.magnitude,
-                math.sqrt(off[0] ** 2 + off[1] ** 2 + off[2] ** 2),
+                sqrt(off[0] ** 2 + off[1] ** 2 + off[2] ** 2),
                 _MODE_CODE[cmd.mode],
                 cmd.master_connected,
                 tool == "forceps",

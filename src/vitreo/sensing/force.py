@@ -376,23 +376,29 @@ class Mini40Sensor:
         stamp = math.floor(t_s / period + 1e-9) * period
         spec = self.spec
         R = self._R_rs
+        r0, r1, r2 = R
         lx, ly, lz = self._load_robot
         # force on the phantom = -force on the tool; into the sensor frame: R_sensor_robot = R^T
-        ps = [-(R[0][i] * lx + R[1][i] * ly + R[2][i] * lz) for i in range(3)]
+        ps0 = -(r0[0] * lx + r1[0] * ly + r2[0] * lz)
+        ps1 = -(r0[1] * lx + r1[1] * ly + r2[1] * lz)
+        ps2 = -(r0[2] * lx + r1[2] * ly + r2[2] * lz)
         dt = period if math.isinf(self._last_stamp) else stamp - self._last_stamp
         n = self._noise.next3()
         d = self._noise.next3()
         sq = spec.drift_N_per_sqrt_s * math.sqrt(max(dt, 0.0))
         q = spec.quantization_N
-        meas = [0.0, 0.0, 0.0]
-        for i in range(3):
-            self._bias[i] += sq * d[i]
-            v = ps[i] + self._weight_sensor[i] + self._bias[i] + spec.noise_std_N[i] * n[i]
-            meas[i] = round(v / q) * q
+        bias, w, sd = self._bias, self._weight_sensor, spec.noise_std_N
+        b0 = bias[0] + sq * d[0]
+        b1 = bias[1] + sq * d[1]
+        b2 = bias[2] + sq * d[2]
+        bias[0], bias[1], bias[2] = b0, b1, b2
+        m0 = round((ps0 + w[0] + b0 + sd[0] * n[0]) / q) * q
+        m1 = round((ps1 + w[1] + b1 + sd[1] * n[1]) / q) * q
+        m2 = round((ps2 + w[2] + b2 + sd[2] * n[2]) / q) * q
         # back to the force on the tool in the robot frame: f_tool = -R_robot_sensor m
-        fx = -(R[0][0] * meas[0] + R[0][1] * meas[1] + R[0][2] * meas[2])
-        fy = -(R[1][0] * meas[0] + R[1][1] * meas[1] + R[1][2] * meas[2])
-        fz = -(R[2][0] * meas[0] + R[2][1] * meas[1] + R[2][2] * meas[2])
+        fx = -(r0[0] * m0 + r0[1] * m1 + r0[2] * m2)
+        fy = -(r1[0] * m0 + r1[1] * m1 + r1[2] * m2)
+        fz = -(r2[0] * m0 + r2[1] * m1 + r2[2] * m2)
         self._last_stamp = stamp
         self._last = WrenchSample(fx, fy, fz, stamp)
         return self._last

@@ -122,20 +122,39 @@ class SimHapticDevice:
         dt = self.dt
         m, k, b = c.handle_mass_kg, c.hand_stiffness_N_per_m, c.hand_damping_Ns_per_m
         x, v, f = self._x, self._v, self._force
+        f0, f1, f2 = f
+        x0, x1, x2 = x
+        v0, v1, v2 = v
         op = self.operator
-        while self.t_s + 0.5 * dt <= t_s:
-            self._i += 1
-            xh, g, cl = op.hand(self._i)
-            xp = self._xh_prev
-            for j in range(3):
-                vh = (xh[j] - xp[j]) / dt
-                a = (k * (xh[j] - x[j]) + b * (vh - v[j]) + f[j]) / m
-                v[j] += a * dt
-                x[j] += v[j] * dt
-            self._xh_prev = xh
-            self._g = g
-            self._c = cl
-            self.t_s += dt
+        op_x, op_g, op_c, op_n = op._x, op._g, op._c, op.n
+        i = self._i
+        ts = self.t_s
+        xp = self._xh_prev
+        stepped = False
+        # per axis: a = (k (x_hand - x) + b (v_hand - v) + f) / m, semi-implicit Euler
+        while ts + 0.5 * dt <= t_s:
+            i += 1
+            j = i if i < op_n else op_n - 1
+            xh = op_x[j]
+            h0, h1, h2 = xh
+            p0, p1, p2 = xp
+            v0 += (k * (h0 - x0) + b * ((h0 - p0) / dt - v0) + f0) / m * dt
+            x0 += v0 * dt
+            v1 += (k * (h1 - x1) + b * ((h1 - p1) / dt - v1) + f1) / m * dt
+            x1 += v1 * dt
+            v2 += (k * (h2 - x2) + b * ((h2 - p2) / dt - v2) + f2) / m * dt
+            x2 += v2 * dt
+            xp = xh
+            ts += dt
+            stepped = True
+        if stepped:
+            x[0], x[1], x[2] = x0, x1, x2
+            v[0], v[1], v[2] = v0, v1, v2
+            self._xh_prev = xp
+            self._g = op_g[j]
+            self._c = op_c[j]
+            self._i = i
+            self.t_s = ts
 
     def read(self, t_s: float) -> HapticReading:
         self.advance_to(t_s)

@@ -143,7 +143,9 @@ class OmsrRobot:
         self.kinematics = OmsrKinematics(errors.geometry, "exact")
         self.drives = JointDrives(params, q0_actuated, backlash=errors.backlash, dt=dt)
         self.dt = dt
-        self._force = np.zeros(3)
+        self._force = (0.0, 0.0, 0.0)
+        self._loaded = False
+        self._C = errors.compliance_tool.tolist()
         self._n_hist = round(self.HISTORY_S / dt) + 1
         self.reset(q0_actuated)
 
@@ -152,7 +154,8 @@ class OmsrRobot:
         self.drives.reset(q0_actuated)
         self.t_s = 0.0
         self._k = 0
-        self._force = np.zeros(3)
+        self._force = (0.0, 0.0, 0.0)
+        self._loaded = False
         load = self.drives.load_jp
         self._hist: list[tuple[float, ...]] = [tuple(load)] * self._n_hist
 
@@ -173,10 +176,14 @@ class OmsrRobot:
     def apply_external_force(self, f_robot_N: Sequence[float]) -> None:
         """External force on the tip (3,) N in the robot frame (the tissue's reaction); it deflects
         the tip through the structural compliance until changed."""
-        f = np.asarray(f_robot_N, dtype=float).reshape(3)
-        if not np.all(np.isfinite(f)):
-            raise ValueError(f"external force must be finite, got {f.tolist()}")
-        self._force = f
+        if type(f_robot_N) is tuple and len(f_robot_N) == 3:
+            fx, fy, fz = float(f_robot_N[0]), float(f_robot_N[1]), float(f_robot_N[2])
+        else:
+            fx, fy, fz = np.asarray(f_robot_N, dtype=float).reshape(3).tolist()
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
+            raise ValueError(f"external force must be finite, got {[fx, fy, fz]}")
+        self._force = (fx, fy, fz)
+        self._loaded = fx != 0.0 or fy != 0.0 or fz != 0.0
 
     def step(self) -> None:
         """Advance one drive period."""
@@ -212,25 +219,54 @@ class OmsrRobot:
         psi = self.kinematics.psi_from_rod(ld[0] + e.rod_zero_m)
         return psi, ld[1] + e.phi_zero_rad, ld[2] + e.tool_length_m, ld[3]
 
-    def _tool_from_load(self, load: Sequence[float]) -> ToolState:
+    def _pose_from_load(
+        self, load: Sequence[float]
+    ) -> tuple[Sequence[float], Sequence[float], tuple[float, float, float], tuple[float, ...]]:
+        """Tool axes x, y, z and tip position (robot frame, m) for output positions ``load``,
+        with the structural deflection ``R C R^T f`` of the external force; plain floats."""
         psi, phi, r, theta = self.true_joints(load)
         x, y, z = self.kinematics.forward3(psi, phi, r)
         ax, bx = tool_axes(x, y, z, theta)
         n = math.sqrt(x * x + y * y + z * z)
         zx, zy, zz = -x / n, -y / n, -z / n
         ox, oy = self.errors.shaft_offset_m
+        px = x + ox * ax[0] + oy * bx[0]
+        py = y + ox * ax[1] + oy * bx[1]
+        pz = z + ox * ax[2] + oy * bx[2]
+        if self._loaded:
+            fx, fy, fz = self._force
+            # force in the tool frame (R^T f), through the compliance, back (R ...)
+            g0 = ax[0] * fx + ax[1] * fy + ax[2] * fz
+            g1 = bx[0] * fx + bx[1] * fy + bx[2] * fz
+            g2 = zx * fx + zy * fy + zz * fz
+            C = self._C
+            h0 = C[0][0] * g0 + C[0][1] * g1 + C[0][2] * g2
+            h1 = C[1][0] * g0 + C[1][1] * g1 + C[1][2] * g2
+            h2 = C[2][0] * g0 + C[2][1] * g1 + C[2][2] * g2
+            px += ax[0] * h0 + bx[0] * h1 + zx * h2
+            py += ax[1] * h0 + bx[1] * h1 + zy * h2
+            pz += ax[2] * h0 + bx[2] * h1 + zz * h2
+        return ax, bx, (zx, zy, zz), (px, py, pz)
+
+    def _tool_from_load(self, load: Sequence[float]) -> ToolState:
+        ax, bx, az, p = self._pose_from_load(load)
         T = np.array(
             [
-                [ax[0], bx[0], zx, x + ox * ax[0] + oy * bx[0]],
-                [ax[1], bx[1], zy, y + ox * ax[1] + oy * bx[1]],
-                [ax[2], bx[2], zz, z + ox * ax[2] + oy * bx[2]],
+                [ax[0], bx[0], az[0], p[0]],
+                [ax[1], bx[1], az[1], p[1]],
+                [ax[2], bx[2], az[2], p[2]],
                 [0.0, 0.0, 0.0, 1.0],
             ]
         )
-        if self._force.any():
-            R = T[:3, :3]
-            T[:3, 3] += R @ (self.errors.compliance_tool @ (R.T @ self._force))
         return ToolState(T, float(load[4]))
+
+    def true_tip_xyz(self) -> tuple[float, ...]:
+        """The true tip position now (m, robot frame) as floats: ``true_tip()`` without the pose."""
+        return self._pose_from_load(self.drives.load_tuple())[3]
+
+    def true_jaw_rad(self) -> float:
+        """The true jaw opening now (rad)."""
+        return self.drives.load_tuple()[4]
 
     def true_tool_state(self) -> ToolState:
         """The tool's true pose now (ground truth)."""
@@ -247,23 +283,12 @@ class OmsrRobot:
         k = min(max(k, self._k - self._n_hist + 1, 0), self._k)
         return self._tool_from_load(self._hist[k % self._n_hist])
 
-    def tip_at(self, t_s: float) -> tuple[float, float, float]:
+    def tip_at(self, t_s: float) -> tuple[float, ...]:
         """The true tip position (m, robot frame) at a past time ``t_s``, as
         ``tool_state(t_s).p_tip`` (the same floats) without building the pose."""
-        if self._force.any():
-            p = self.tool_state(t_s).p_tip
-            return float(p[0]), float(p[1]), float(p[2])
         k = round(t_s / self.dt)
         k = min(max(k, self._k - self._n_hist + 1, 0), self._k)
-        psi, phi, r, theta = self.true_joints(self._hist[k % self._n_hist])
-        x, y, z = self.kinematics.forward3(psi, phi, r)
-        ax, bx = tool_axes(x, y, z, theta)
-        ox, oy = self.errors.shaft_offset_m
-        return (
-            x + ox * ax[0] + oy * bx[0],
-            y + ox * ax[1] + oy * bx[1],
-            z + ox * ax[2] + oy * bx[2],
-        )
+        return self._pose_from_load(self._hist[k % self._n_hist])[3]
 
     def at_rest(self) -> bool:
         return self.drives.at_rest()
