@@ -58,6 +58,7 @@ from vitreo.learning.inference import NetworkDisplacementModel
 from vitreo.learning.train import TrainedModel
 from vitreo.paper import ibvs_figures
 from vitreo.report import Section, Table
+from vitreo.sensing.eye_geometry import T_eye_tip_site, T_world_eye
 from vitreo.sensing.iris import N_FEATURES, FeatureMeasurement, FeatureVector
 from vitreo.sim.injection_env import EyeRotationEvent, InjectionEnvConfig
 
@@ -463,9 +464,15 @@ def demo_section(out_dir: Path, rng: np.random.Generator, console: Console) -> S
         )
     out_dir.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    scene = nav.env.scene
     for name, r in results.items():
-        T_site = r.path_final.final
-        d = np.linalg.norm(r.history.T_world_tip[:, :3, 3] - T_site[:3, 3], axis=1) * 1e3
+        p_site = np.stack(
+            [
+                (T_world_eye(scene, rot) @ T_eye_tip_site(scene))[:3, 3]
+                for rot in r.history.eye_rotation
+            ]
+        )  # the site of the eye as it is at each step
+        d = np.linalg.norm(r.history.T_world_tip[:, :3, 3] - p_site, axis=1) * 1e3
         ax[0].semilogy(np.maximum(d, 1e-4), label=name)
         ax[1].plot(r.history.features[:, 0], label=name)
     ax[1].axhline(results["smc"].history.f_end[0], color="k", lw=0.5, ls="--", label="target")
@@ -473,7 +480,7 @@ def demo_section(out_dir: Path, rng: np.random.Generator, console: Console) -> S
         a.axvline(200, color="grey", lw=0.5)
         a.set_xlabel("step")
         a.legend()
-    ax[0].set_ylabel("tip to final pose of the rotated eye (mm)")
+    ax[0].set_ylabel("tip to injection site (mm)")
     ax[1].set_ylabel("feature 1 (left c1)")
     fig.tight_layout()
     png = out_dir / "ibvs_navigation.png"
