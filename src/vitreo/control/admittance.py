@@ -45,8 +45,8 @@ is reset to ``setpoint - p_ref`` (anti-windup).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -125,9 +125,9 @@ class AdmittanceConfig(StrictModel):
         return self
 
 
-@dataclass(frozen=True, slots=True)
-class AdmittanceCommand:
-    """One tick's output (robot frame, SI).
+class AdmittanceCommand(NamedTuple):
+    """One tick's output (robot frame, SI). Immutable (a named tuple: built every millisecond,
+    it costs half a frozen dataclass).
 
     Attributes:
         p_setpoint: setpoint for the position loop (m). v_setpoint, a_setpoint: its desired

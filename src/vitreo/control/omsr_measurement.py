@@ -36,6 +36,15 @@ class DepthTipMeasurement:
         self.T_cam_robot = T
         self._R = [[float(T[i, j]) for j in range(3)] for i in range(3)]
         self._t = [float(T[i, 3]) for i in range(3)]
+        # intrinsics (fx, fy, cx, cy) of the last camera seen (PinholeCamera is immutable)
+        self._cam: PinholeCamera | None = None
+        self._f_c = (math.nan, math.nan, math.nan, math.nan)
+
+    def _intrinsics(self, camera: PinholeCamera) -> tuple[float, float, float, float]:
+        if camera is not self._cam:
+            self._f_c = (camera.fx, camera.fy, camera.cx, camera.cy)
+            self._cam = camera
+        return self._f_c
 
     def depth(self, p_robot: tuple[float, float, float]) -> float:
         """Depth h (m) of a robot-frame point in the microscope frame."""
@@ -48,9 +57,11 @@ class DepthTipMeasurement:
         """Robot-frame tip (m) for pixel (u, v) at depth h: eq. (20), then the registration."""
         if not (math.isfinite(u) and math.isfinite(v) and h > 0.0):
             raise ValueError(f"pixel ({u}, {v}) and depth h = {h} must be finite, h > 0")
-        xc = (u - camera.cx) / camera.fx * h - self._t[0]
-        yc = (v - camera.cy) / camera.fy * h - self._t[1]
-        zc = h - self._t[2]
+        fx, fy, cx, cy = self._intrinsics(camera)
+        t = self._t
+        xc = (u - cx) / fx * h - t[0]
+        yc = (v - cy) / fy * h - t[1]
+        zc = h - t[2]
         R = self._R
         return (
             R[0][0] * xc + R[1][0] * yc + R[2][0] * zc,
@@ -62,7 +73,17 @@ class DepthTipMeasurement:
         self, u: float, v: float, p_model: tuple[float, float, float], camera: PinholeCamera
     ) -> tuple[float, float, float]:
         """``P_m - p_model`` (m, robot frame): the motion error the microscope sees."""
-        h = self.depth(p_model)
+        return self.motion_error_at_depth(u, v, p_model, self.depth(p_model), camera)
+
+    def motion_error_at_depth(
+        self,
+        u: float,
+        v: float,
+        p_model: tuple[float, float, float],
+        h: float,
+        camera: PinholeCamera,
+    ) -> tuple[float, float, float]:
+        """:meth:`motion_error` with the depth ``h = depth(p_model)`` (m) already computed."""
         x, y, z = self.tip_from_pixel(u, v, h, camera)
         return x - p_model[0], y - p_model[1], z - p_model[2]
 

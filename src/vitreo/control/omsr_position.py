@@ -41,6 +41,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
 
+import numpy as np
 from pydantic import Field
 
 from vitreo.config import StrictModel
@@ -238,7 +239,11 @@ class OmsrPositionController:
         st = self.status
         if not obs.ok or obs.camera is None or self.measurement is None:
             return
-        u, v = float(obs.uv[0]), float(obs.uv[1])
+        uv = obs.uv
+        if type(uv) is np.ndarray and uv.shape == (2,):
+            u, v = uv.tolist()  # the same floats as float(uv[i]), in one call
+        else:
+            u, v = float(uv[0]), float(uv[1])
         if not (math.isfinite(u) and math.isfinite(v)) or not math.isfinite(obs.stamp_s):
             return
         if self.t_s - obs.stamp_s > cfg.max_vision_age_s:
@@ -252,7 +257,7 @@ class OmsrPositionController:
         h = self.measurement.depth(p_model)
         if not h > 0.0:
             return
-        ex, ey, ez = self.measurement.motion_error(u, v, p_model, obs.camera)
+        ex, ey, ez = self.measurement.motion_error_at_depth(u, v, p_model, h, obs.camera)
         lim = cfg.max_frame_error_m
         if not (abs(ex) <= lim and abs(ey) <= lim and abs(ez) <= lim):
             st.frames_rejected += 1

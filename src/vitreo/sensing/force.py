@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -91,9 +92,10 @@ class WrenchSample:
     stamp_s: float
 
 
-@dataclass(frozen=True, slots=True)
-class ForceEstimate:
+class ForceEstimate(NamedTuple):
     """Output of :class:`ForcePipeline`: filtered, tared force on the tool (robot frame).
+
+    Immutable (a named tuple: built every millisecond, it costs half a frozen dataclass).
 
     Attributes:
         fx, fy, fz: filtered force (N); zeros when not ``ok``.
