@@ -12,6 +12,10 @@ Peer in the same run: the same experiment with the quiescent shortcut disabled (
 stepped one by one; the results are bit-identical, see ``tests/test_omsr_reach.py``):
 ``peer_real_time_factor`` and the ratio ours / peer.
 
+Second peer: the same experiment with the plant's pure-Python reference drives
+(:class:`~vitreo.sim.omsr_drives.ReferenceJointDrives`, bit-identical results):
+``peer_reference_drives_real_time_factor`` (and on CPU time), ``ratio_ours_over_reference_drives``.
+
 Run: ``vitreo bench --only omsr_reach --json benchmarks/results/omsr_reach.json``. The machine is
 shared: absolute figures vary with its load; the ratio is the comparable number.
 """
@@ -25,13 +29,16 @@ import numpy as np
 
 from vitreo.experiments import omsr_reach
 from vitreo.experiments.omsr_reach import ReachConfig, run_reach
-from vitreo.sim import omsr_drives_kernel
+from vitreo.sim import omsr_drives_kernel, omsr_robot
+from vitreo.sim.omsr_drives import JointDrives, ReferenceJointDrives
 
 NAME = "omsr_reach"
 GOAL_REAL_TIME_FACTOR = 100.0
 
 
-def _timed(cfg: ReachConfig, skip: bool) -> tuple[float, float, float]:
+def _timed(
+    cfg: ReachConfig, skip: bool, reference_drives: bool = False
+) -> tuple[float, float, float]:
     orig = omsr_reach._World.__init__
 
     def init(self, *a, **k):  # type: ignore[no-untyped-def]
@@ -39,12 +46,15 @@ def _timed(cfg: ReachConfig, skip: bool) -> tuple[float, float, float]:
         self.skip_quiescent = skip
 
     omsr_reach._World.__init__ = init  # type: ignore[method-assign]
+    if reference_drives:  # the robot builds its drives from this name
+        omsr_robot.JointDrives = ReferenceJointDrives  # type: ignore[misc]
     try:
         t0, c0 = time.perf_counter(), time.process_time()
         res = run_reach(cfg, np.random.default_rng(0))
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     finally:
         omsr_reach._World.__init__ = orig  # type: ignore[method-assign]
+        omsr_robot.JointDrives = JointDrives  # type: ignore[misc]
     return res.simulated_s, wall, cpu
 
 
@@ -53,6 +63,7 @@ def run(quick: bool) -> dict[str, Any]:
     jit_s = omsr_drives_kernel.warm_up()  # one-time load of the compiled drives, not timed
     sim, wall, cpu = _timed(cfg, True)
     psim, pwall, _ = _timed(cfg, False)
+    rsim, rwall, rcpu = _timed(cfg, True, reference_drives=True)
     rtf, prtf = sim / wall, psim / pwall
     return {
         "points": cfg.points,
@@ -63,6 +74,9 @@ def run(quick: bool) -> dict[str, Any]:
         "cpu_real_time_factor": sim / cpu,
         "peer_real_time_factor": prtf,
         "ratio_ours_over_peer": rtf / prtf,
+        "peer_reference_drives_real_time_factor": rsim / rwall,
+        "peer_reference_drives_cpu_real_time_factor": rsim / rcpu,
+        "ratio_ours_over_reference_drives": rtf / (rsim / rwall),
         "goal_real_time_factor": GOAL_REAL_TIME_FACTOR,
         "meets_goal": rtf >= GOAL_REAL_TIME_FACTOR,
     }

@@ -7,6 +7,10 @@ tool pose + applying the contact force), replaying the first trial's setpoints a
 ceiling any force loop on this plant can reach; ``ratio_rtf_ours_over_peer`` is also the share of
 our tick that this floor takes.
 
+``cpu_real_time_factor`` uses the process's CPU time (informative; the goal is on wall time). The
+plant's drives are compiled (numba): their one-time load (``jit_warm_up_s``) is done before the
+clocks start.
+
 Run: ``vitreo bench --only peel_trials --json benchmarks/results/peel_trials.json``.
 """
 
@@ -21,6 +25,7 @@ from vitreo.control.omsr_position import OmsrPositionController, PositionLoopCon
 from vitreo.experiments.omsr_peel import load_peel_config, run_trials
 from vitreo.kinematics.omsr import OmsrGeometry, OmsrKinematics
 from vitreo.kinematics.omsr_model import OmsrModel
+from vitreo.sim import omsr_drives_kernel
 from vitreo.sim.omsr_drives import default_drive_params
 from vitreo.sim.omsr_robot import OmsrRobot, PlantErrors
 
@@ -30,7 +35,8 @@ GOAL_REAL_TIME_FACTOR = 50.0
 
 def _plant_only(setpoints: np.ndarray, forces: np.ndarray) -> float:
     """Wall time (s) of the issue-3 plant + position loop alone replaying a trial's setpoints and
-    contact forces (applied along -z), with the true tool pose read every tick as the trial does."""
+    contact forces (applied along -z), with the true tip and jaw read every tick as the trial
+    does."""
     kin = OmsrKinematics()
     drives = default_drive_params()
     q0 = [*kin.inverse_actuated(setpoints[0]).tolist(), 0.0, 0.0]
@@ -45,14 +51,18 @@ def _plant_only(setpoints: np.ndarray, forces: np.ndarray) -> float:
     for sp, f in zip(sps, fs, strict=True):
         robot.servo_jp(loop.step(1e-3, sp, robot.measured_jp, None, (0.0, 0.0)))
         robot.step()
-        robot.true_tool_state()
+        robot.true_tip_xyz()
+        robot.true_jaw_rad()
         robot.apply_external_force((0.0, 0.0, -f))
     return time.perf_counter() - t0
 
 
 def run(quick: bool) -> dict[str, Any]:
     trials = 1 if quick else 4
+    jit_s = omsr_drives_kernel.warm_up()  # one-time load of the compiled drives, not timed
+    c0 = time.process_time()
     result = run_trials(trials, seed=0, config=load_peel_config())
+    cpu = time.process_time() - c0
     rtf = result.simulated_s / result.wall_s
     ticks = int(result.simulated_s * 1000)
     ex = result.example_on
@@ -63,6 +73,8 @@ def run(quick: bool) -> dict[str, Any]:
         "simulated_s": result.simulated_s,
         "wall_s": result.wall_s,
         "real_time_factor": rtf,
+        "cpu_real_time_factor": result.simulated_s / cpu,
+        "jit_warm_up_s": jit_s,
         "us_per_tick": result.wall_s / ticks * 1e6,
         "peer_plant_and_position_loop_real_time_factor": plant_rtf,
         "ratio_rtf_ours_over_peer": rtf / plant_rtf,

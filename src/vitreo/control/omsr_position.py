@@ -133,6 +133,18 @@ class OmsrPositionController:
         self.limits = [(float(a), float(b)) for a, b in limits]
         margin = [*self.config.limit_margin, 0.0, 0.0]
         self._bounds = [(lo - m, hi + m) for (lo, hi), m in zip(self.limits, margin, strict=True)]
+        # per-tick constants, read once (the config is frozen): the flat encoder bounds, the
+        # limits of the reference and the vision thresholds
+        self._bounds_flat = tuple(x for pair in self._bounds for x in pair)
+        cfg = self.config
+        self._jump = cfg.new_target_distance_m
+        self._max_corr2 = cfg.max_correction_m**2
+        self._vmax = cfg.max_speed_m_s
+        self._amax = cfg.max_accel_m_s2
+        self._uni = cfg.unidirectional_approach
+        self._use_vision = cfg.use_vision
+        self._adt = 0.0
+        self._k_brake = 0.0
         self.status = PositionStatus()
         bl = self.config.backlash_compensation
         self._half_bl = [0.0, 0.0, 0.0] if bl is None else [0.5 * b for b in bl]
@@ -292,6 +304,8 @@ class OmsrPositionController:
         if dt != self._dt:
             self._under_decay = math.exp(-dt / cfg.approach_time_s)
             self._n_hist = max(2, round(cfg.history_s / dt))
+            self._adt = self._amax * dt
+            self._k_brake = 2.0 / (self._adt * dt)
         self._dt = dt
         self.t_s += dt
         if st.mode is Mode.SAFE_HOLD:
@@ -308,14 +322,15 @@ class OmsrPositionController:
             measured_jp[3],
             measured_jp[4],
         )
-        b = self._bounds
+        lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, lo4, hi4 = self._bounds_flat
         if not (
-            b[0][0] <= q0 <= b[0][1]
-            and b[1][0] <= q1 <= b[1][1]
-            and b[2][0] <= q2 <= b[2][1]
-            and b[3][0] <= q3 <= b[3][1]
-            and b[4][0] <= q4 <= b[4][1]
+            lo0 <= q0 <= hi0
+            and lo1 <= q1 <= hi1
+            and lo2 <= q2 <= hi2
+            and lo3 <= q3 <= hi3
+            and lo4 <= q4 <= hi4
         ):
+            b = self._bounds
             i = next(i for i in range(5) if not b[i][0] <= measured_jp[i] <= b[i][1])
             lo, hi = self.limits[i]
             return self._fault(
@@ -335,7 +350,7 @@ class OmsrPositionController:
         if self._ref is None:
             self._ref = list(self._model_tip(measured_jp))
         ls = self._last_setpoint
-        jump = cfg.new_target_distance_m
+        jump = self._jump
         if not (abs(sx - ls[0]) <= jump and abs(sy - ls[1]) <= jump and abs(sz - ls[2]) <= jump):
             self._n_avg = 0  # a new target: the motion error there is averaged afresh
             # a jump to a setpoint the model cannot reach is refused before the robot moves (a
@@ -351,20 +366,20 @@ class OmsrPositionController:
         ls[0], ls[1], ls[2] = sx, sy, sz
         # vision
         st.vision_fresh = False
-        if cfg.use_vision and observation is not None:
+        if self._use_vision and observation is not None:
             before = st.frames_used
             self._use_observation(observation, measured_jp)
             st.vision_fresh = st.frames_used > before
         e = self.correction
         c2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
-        if c2 > cfg.max_correction_m**2:
+        if c2 > self._max_corr2:
             return self._fault(
                 f"|error_hat| = {math.sqrt(c2) * 1e6:.1f} um above max_correction_m", measured_jp
             )
         # commanded model point and the bounded-speed, bounded-acceleration reference
         target = (sx - e[0], sy - e[1], sz - e[2])
         ref, vel = self._ref, self._vel
-        vmax, amax = cfg.max_speed_m_s, cfg.max_accel_m_s2
+        vmax = self._vmax
         moving = False
         idle = (
             ref[0] == target[0]
@@ -374,8 +389,8 @@ class OmsrPositionController:
             and vel[1] == 0.0
             and vel[2] == 0.0
         )
-        adt = amax * dt
-        k_brake = 2.0 / (adt * dt)
+        adt = self._adt
+        k_brake = self._k_brake
         sqrt, copysign = math.sqrt, math.copysign
         for i in () if idle else range(3):
             d = target[i] - ref[i]
@@ -430,7 +445,7 @@ class OmsrPositionController:
         tgt = (rod, phi, r)
         hb = self._half_bl
         under = self._under
-        uni = cfg.unidirectional_approach
+        uni = self._uni
         last_target, last_cmd, dirs = self._last_target, self._last_cmd, self._dir
         holding, guard = self._holding, self._res_guard
         changed = False

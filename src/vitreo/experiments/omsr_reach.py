@@ -252,6 +252,10 @@ class _World:
         any_cam: PinholeCamera | None = None
         next_event = getattr(mic, "next_event_s", None) if self.skip_quiescent else None
         k_end = max_ticks + 30 * n_frames
+        # the calls of the tick, bound once (this loop is most of the experiment's cost)
+        drives, status = robot.drives, ctrl.status
+        ctrl_step, poll, servo_jp, robot_step = ctrl.step, mic.poll, drives.servo_jp, robot.step
+        safe_hold = Mode.SAFE_HOLD
         k = -1
         while k < k_end - 1:
             k += 1
@@ -263,18 +267,17 @@ class _World:
                     robot.advance_at_rest(n)
                     ctrl.advance_quiescent(n, dt)
                     k += n
-            jp = robot.measured_jp
-            obs = mic.poll(robot.t_s)
-            cmd = ctrl.step(dt, p_sp, jp, obs, tg)
-            robot.servo_jp(cmd)
-            robot.step()
+            jp = drives.measured_jp
+            obs = poll(robot.t_s)
+            servo_jp(ctrl_step(dt, p_sp, jp, obs, tg))
+            robot_step()
             if k % 10 == 0:
                 psi, phi, r, _ = robot.true_joints()
                 samples.append((robot.t_s, *kin.forward3(psi, phi, r)))
-            if ctrl.status.mode is Mode.SAFE_HOLD:
+            if status.mode is safe_hold:
                 break
             if obs is not None and not measuring:
-                n_corr, n_used = ctrl.status.corrections, ctrl.status.frames_used
+                n_corr, n_used = status.corrections, status.frames_used
                 if n_corr != last_corr:
                     calm_frames = 0
                 elif n_used != last_used:
@@ -282,7 +285,7 @@ class _World:
                 last_corr, last_used = n_corr, n_used
             if not measuring:
                 done = (
-                    calm_frames >= need_calm and not ctrl.status.ref_moving and robot.at_rest()
+                    calm_frames >= need_calm and not status.ref_moving and drives.at_rest()
                 ) or k >= max_ticks
                 if done:
                     measuring = True
@@ -292,7 +295,7 @@ class _World:
                 any_jp += ctrl.output_estimate(jp)
                 any_cam = obs.camera
                 any_frames += 1
-            if not robot.at_rest():  # a late correction moved the joints: average afresh
+            if not drives.at_rest():  # a late correction moved the joints: average afresh
                 uv_sum[:] = 0.0
                 jp_sum[:] = 0.0
                 frames = 0
