@@ -66,6 +66,8 @@ class IdealMicroscope:
         self._t = [float(T[i, 3]) for i in range(3)]
         self.tool_state = tool_state
         self._tip_position = tip_position
+        self._k_cam: PinholeCamera | None = None
+        self._k = (math.nan,) * 5
         self.rate_hz = float(rate_hz)
         self.latency_s = float(latency_s)
         self.pixel_noise_px = float(pixel_noise_px)
@@ -104,9 +106,19 @@ class IdealMicroscope:
         zc = R[2][0] * x + R[2][1] * y + R[2][2] * z + tr[2]
         if not zc > 1e-9:
             return TipObservation.lost(t, camera)
-        K = camera.K
-        u = (K[0, 0] * xc + K[0, 1] * yc) / zc + K[0, 2]
-        v = K[1, 1] * yc / zc + K[1, 2]
+        if camera is not self._k_cam:  # intrinsics as floats, once per camera (immutable)
+            K = camera.K
+            self._k = (
+                float(K[0, 0]),
+                float(K[0, 1]),
+                float(K[0, 2]),
+                float(K[1, 1]),
+                float(K[1, 2]),
+            )
+            self._k_cam = camera
+        k00, k01, k02, k11, k12 = self._k
+        u = (k00 * xc + k01 * yc) / zc + k02
+        v = k11 * yc / zc + k12
         if self.pixel_noise_px > 0:
             n = self._rng.normal(0.0, self.pixel_noise_px, 2)
             u += n[0]
