@@ -12,12 +12,16 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vitreo.camera import PinholeCamera
+
+if TYPE_CHECKING:  # message types of higher layers, named in signatures only
+    from vitreo.control.teleop import HapticReading
+    from vitreo.sensing.force import WrenchSample
 
 FloatArray = NDArray[np.float64]
 
@@ -97,8 +101,6 @@ class Microscope(Protocol):
 
 
 # --- force sensing and haptic master (issue 4: OmSR compliance control) -----------------------
-from vitreo.control.teleop import HapticReading  # noqa: E402
-from vitreo.sensing.force import WrenchSample  # noqa: E402
 
 
 @runtime_checkable

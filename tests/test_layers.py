@@ -1,0 +1,100 @@
+"""The layering of docs/architecture.md: a lower layer never imports a higher one.
+
+Imports are read from the source (module level and inside functions alike), so a lazy import that
+climbs the stack fails here too. Imports under ``if TYPE_CHECKING:`` are left out: they name a type
+in an annotation and create no dependency at run time.
+"""
+
+import ast
+from pathlib import Path
+
+import vitreo
+
+#: Rank of each top-level part of the package; a module may import only equal or lower ranks.
+LAYERS: dict[str, int] = {
+    "geometry": 0,
+    "config": 0,
+    "paper": 0,
+    "report": 0,
+    "data": 0,
+    "configs": 0,
+    "camera": 1,
+    "kinematics": 2,
+    "devices": 2,
+    "sensing": 3,
+    "estimation": 4,
+    "control": 5,
+    "learning": 6,
+    "sim": 7,
+    "runtime": 8,
+    "experiments": 9,
+    "benchmarking": 9,
+    "commands": 10,
+    "cli": 10,
+}
+
+ROOT = Path(vitreo.__file__).resolve().parent
+
+
+def _part_of(path: Path) -> str:
+    rel = path.relative_to(ROOT)
+    return rel.parts[0] if len(rel.parts) > 1 else rel.stem
+
+
+def _type_checking_only(tree: ast.Module) -> set[int]:
+    """ids of the nodes inside ``if TYPE_CHECKING:`` blocks."""
+    inside: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and getattr(node.test, "id", None) == "TYPE_CHECKING":
+            inside |= {id(n) for stmt in node.body for n in ast.walk(stmt)}
+    return inside
+
+
+def _imported_parts(path: Path) -> set[str]:
+    parts: set[str] = set()
+    tree = ast.parse(path.read_text("utf-8"))
+    skip = _type_checking_only(tree)
+    for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
+        names: list[str] = []
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        for name in names:
+            bits = name.split(".")
+            if bits[0] == "vitreo" and len(bits) > 1:
+                parts.add(bits[1])
+    return parts
+
+
+def test_every_part_has_a_layer() -> None:
+    parts = {_part_of(p) for p in ROOT.rglob("*.py")} - {"__init__"}
+    assert parts <= set(LAYERS), f"add {sorted(parts - set(LAYERS))} to LAYERS and the docs"
+
+
+def test_no_layer_imports_a_higher_one() -> None:
+    violations = []
+    for path in sorted(ROOT.rglob("*.py")):
+        me = _part_of(path)
+        if me == "__init__":
+            continue
+        for other in _imported_parts(path):
+            if other in LAYERS and LAYERS[other] > LAYERS[me]:
+                violations.append(f"{path.relative_to(ROOT)} ({me}) imports vitreo.{other}")
+    assert not violations, "\n".join(violations)
+
+
+def test_torch_is_imported_only_by_learning() -> None:
+    offenders = [
+        str(p.relative_to(ROOT))
+        for p in ROOT.rglob("*.py")
+        if _part_of(p) != "learning"
+        and any(
+            (isinstance(n, ast.Import) and any(a.name.split(".")[0] == "torch" for a in n.names))
+            or (isinstance(n, ast.ImportFrom) and (n.module or "").split(".")[0] == "torch")
+            for n in ast.walk(ast.parse(p.read_text("utf-8")))
+        )
+    ]
+    assert not offenders, f"torch imported outside vitreo.learning: {offenders}"
