@@ -137,7 +137,9 @@ class RoiTrackerConfig:
     exposure_fraction: float = 0.5
     context_half_px: int = 80
     context_ncc: float = 0.93
+    agree_px: float = 4.0
     ecc: bool = True
+    affine: bool = False
     ecc_iterations: int = 30
     feature: Callable[[NDArray[np.generic]], NDArray[np.float32]] = chromaticity
 
@@ -154,24 +156,30 @@ class RoiTrackerConfig:
 
 
 class _TemplatePart:
-    """One template (tip or anchor): reference patch, its point, a constant-velocity track."""
+    """A reference template of the tip, tracked with a carried affine warp about the tip.
+
+    The reference colour patch is kept with a margin; the template used in a frame is that patch
+    warped about the tip by the current 2 x 2 map ``A`` (the shaft turns in the image as the tool
+    pivots about its RCM, and the tool grows or shrinks with its depth) and smeared by the
+    predicted motion blur, then turned into the matching feature. ECC refines the shift and (with
+    ``affine``) the 2 x 2 map, which is carried to the next frame; its singular values are kept
+    in [0.4, 2.5] and a per-frame change above 0.2 is rejected.
+    """
 
     def __init__(self, frame: Frame, uv: FloatArray, half: int, config: RoiTrackerConfig) -> None:
         self.config = config
         self.half = half
         cx, cy = round(uv[0]), round(uv[1])
         x0, y0 = cx - half, cy - half
-        m = _BLUR_MARGIN
+        m = self._margin = _BLUR_MARGIN + half // 2
         self.patch_bgr = _window_padded(frame, x0 - m, y0 - m, 2 * (half + m) + 1)
         self.template = self.config.feature(self.patch_bgr[m:-m, m:-m])
-        self.template_small = cv2.resize(
-            self.template, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA
-        )
         self.offset = np.asarray(uv, dtype=float) - np.array([x0, y0], dtype=float)
         self.shape = frame.shape[:2]
         self.uv = np.asarray(uv, dtype=float).copy()
         self.velocity = np.zeros(2)
-        self.angle = 0.0
+        self.A = np.eye(2)
+        self._cache: tuple[tuple[float, ...], NDArray[np.float32]] | None = None
 
     def window(self, lost_frames: int | None = None) -> tuple[int, int, int, int]:
         """(x0, y0, x1, y1) searched next, clipped to the frame; grows while lost."""
@@ -187,14 +195,45 @@ class _TemplatePart:
         x1, y1 = min(int(u) + r + 2, w), min(int(v) + r + 2, h)
         return x0, y0, x1, y1
 
-    def match(self, frame: Frame, threshold: float) -> tuple[FloatArray, float, float] | None:
-        """(uv, ncc, angle) of the template in its predicted window; None below ``threshold``."""
+    def appearance(self, A: FloatArray, blur: FloatArray) -> NDArray[np.float32]:
+        """The template warped by ``A`` (2, 2) about the tip and smeared by ``blur`` (px)."""
+        key = (*np.round(A.ravel(), 4).tolist(), round(float(blur[0]), 1), round(float(blur[1]), 1))
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        m = self._margin
+        patch = self.patch_bgr
+        if float(np.abs(A - np.eye(2)).max()) > 1e-4:
+            centre = self.offset + m
+            M = np.hstack([A, (centre - A @ centre)[:, None]])
+            patch = cv2.warpAffine(
+                patch,
+                M,
+                patch.shape[1::-1],
+                flags=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_REPLICATE,
+            )
+        kernel = _line_kernel(blur)
+        if kernel is not None:
+            patch = cv2.filter2D(patch, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        # blur the colours, then take the feature: as the camera forms the frame
+        out = self.config.feature(patch[m:-m, m:-m])
+        self._cache = (key, out)
+        return out
+
+    def _blur(self) -> FloatArray:
+        b = self.velocity * self.config.exposure_fraction
+        n = float(np.hypot(*b))
+        limit = 2 * _BLUR_MARGIN - 4
+        return b * (limit / n) if n > limit else b
+
+    def match(self, frame: Frame, threshold: float) -> tuple[FloatArray, float, FloatArray] | None:
+        """(uv, ncc, A) of the template in its predicted window; None below ``threshold``."""
         th, tw = self.template.shape
         x0, y0, x1, y1 = self.window()
         if x1 - x0 < tw + 2 or y1 - y0 < th + 2:
             return None  # the predicted point is at or beyond the image border
         gray = self.config.feature(frame[y0:y1, x0:x1])
-        template = self._blurred_template()
+        template = self.appearance(self.A, self._blur())
         res = cv2.matchTemplate(gray, template, cv2.TM_CCOEFF_NORMED)
         _, peak, _, (mx, my) = cv2.minMaxLoc(res)
         if not peak >= threshold:
@@ -204,41 +243,32 @@ class _TemplatePart:
             return None  # the best match lies outside the searched window
         dx, dy = _parabolic_peak(res, mx, my)
         uv = np.array([x0 + mx + dx, y0 + my + dy]) + self.offset
-        ncc, angle = float(peak), 0.0
+        ncc, A = float(peak), self.A
         if self.config.ecc:
             refined = self._ecc(gray, template, np.array([mx + dx, my + dy]))
             if refined is not None:
-                uv_rel, ncc, angle = refined
+                uv_rel, ncc, W = refined
                 uv = uv_rel + np.array([x0, y0])
+                A = W @ self.A
         if not ncc >= threshold or not np.all(np.isfinite(uv)):
             return None
-        return uv, ncc, angle
+        return uv, ncc, A
 
-    def _blurred_template(self) -> NDArray[np.float32]:
-        """The template smeared along the predicted image motion during the exposure."""
-        blur = self.velocity * self.config.exposure_fraction
-        length = float(np.hypot(*blur))
-        if length < 1.0:
-            return self.template
-        if length > 2 * _BLUR_MARGIN - 4:
-            blur *= (2 * _BLUR_MARGIN - 4) / length
-            length = 2 * _BLUR_MARGIN - 4
-        half = math.ceil(length / 2) + 1
-        k = np.zeros((2 * half + 1, 2 * half + 1), np.uint8)
-        c, d = half * 16, blur / 2 * 16
-        p0 = (round(c - d[0]), round(c - d[1]))
-        p1 = (round(c + d[0]), round(c + d[1]))
-        cv2.line(k, p0, p1, 255, 1, cv2.LINE_AA, 4)
-        kernel = k.astype(np.float32) / float(k.sum())
-        # blur the colours, then take the feature: as the camera forms the frame
-        smeared = cv2.filter2D(self.patch_bgr, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-        m = _BLUR_MARGIN
-        return self.config.feature(smeared[m:-m, m:-m])
+    def score_at(self, frame: Frame, uv: FloatArray, A: FloatArray) -> float:
+        """NCC of the (turned, smeared) template placed with its point at ``uv``; -1 if outside."""
+        th, tw = self.template.shape
+        x0, y0 = (int(np.floor(v)) for v in uv - self.offset)
+        h, w = self.shape
+        if x0 < 0 or y0 < 0 or x0 + tw + 1 > w or y0 + th + 1 > h:
+            return -1.0
+        patch = self.config.feature(frame[y0 : y0 + th + 1, x0 : x0 + tw + 1])
+        res = cv2.matchTemplate(patch, self.appearance(A, self._blur()), cv2.TM_CCOEFF_NORMED)
+        return float(res.max())
 
     def _ecc(
         self, gray: NDArray[np.float32], template: NDArray[np.float32], top_left: FloatArray
-    ) -> tuple[FloatArray, float, float] | None:
-        """ECC (Euclidean) alignment from ``top_left``: (point, ncc, angle) or None."""
+    ) -> tuple[FloatArray, float, FloatArray] | None:
+        """ECC alignment from ``top_left``: (point, ncc, extra 2 x 2 map) or None."""
         th, tw = template.shape
         pad = 4
         ix, iy = round(top_left[0]), round(top_left[1])
@@ -251,22 +281,35 @@ class _TemplatePart:
             self.config.ecc_iterations,
             1e-4,
         )
+        motion = cv2.MOTION_AFFINE if self.config.affine else cv2.MOTION_EUCLIDEAN
         try:
-            rho, warp = cv2.findTransformECC(
-                template, patch, warp, cv2.MOTION_EUCLIDEAN, criteria, None, 1
-            )
+            rho, warp = cv2.findTransformECC(template, patch, warp, motion, criteria, None, 1)
         except cv2.error:
             return None
         point = warp[:, :2].astype(float) @ self.offset + warp[:, 2] + np.array([px0, py0])
         start = top_left + self.offset
-        if not np.all(np.isfinite(point)) or float(np.hypot(*(point - start))) > 3.0:
+        W = warp[:, :2].astype(float)
+        if (
+            not np.all(np.isfinite(point))
+            or float(np.hypot(*(point - start))) > 3.0
+            or float(np.abs(W - np.eye(2)).max()) > 0.2
+        ):
             return None
-        return point, float(rho), float(math.atan2(warp[1, 0], warp[0, 0]))
+        sv = np.linalg.svd(W @ self.A, compute_uv=False)
+        if sv.min() < 0.4 or sv.max() > 2.5:
+            return None
+        return point, float(rho), W
 
     def redetect(self, frame: Frame, lost_frames: int, threshold: float) -> bool:
         """Coarse search (half resolution) of a growing window; re-centres the track if found."""
         x0, y0, x1, y1 = self.window(lost_frames)
-        small = self.template_small
+        small = cv2.resize(
+            self.appearance(self.A, np.zeros(2)),
+            None,
+            fx=0.5,
+            fy=0.5,
+            interpolation=cv2.INTER_AREA,
+        )
         if x1 - x0 < 2 * small.shape[1] + 4 or y1 - y0 < 2 * small.shape[0] + 4:
             return False
         gray = cv2.resize(
@@ -284,10 +327,24 @@ class _TemplatePart:
         self.velocity = np.zeros(2)
         return True
 
-    def accept(self, uv: FloatArray, angle: float) -> None:
+    def accept(self, uv: FloatArray, A: FloatArray) -> None:
         self.velocity = uv - self.uv
         self.uv = uv.copy()
-        self.angle = angle
+        self.A = np.asarray(A, dtype=float).copy()
+
+
+def _line_kernel(blur: FloatArray) -> NDArray[np.float32] | None:
+    """Normalised line kernel of an image motion ``blur`` (px) during the exposure."""
+    length = float(np.hypot(*blur))
+    if length < 1.0:
+        return None
+    half = math.ceil(length / 2) + 1
+    k = np.zeros((2 * half + 1, 2 * half + 1), np.uint8)
+    c, d = half * 16, np.asarray(blur) / 2 * 16
+    p0 = (round(c - d[0]), round(c - d[1]))
+    p1 = (round(c + d[0]), round(c + d[1]))
+    cv2.line(k, p0, p1, 255, 1, cv2.LINE_AA, 4)
+    return k.astype(np.float32) / float(k.sum())
 
 
 class RoiTemplateTracker:
@@ -296,8 +353,7 @@ class RoiTemplateTracker:
     def __init__(self, config: RoiTrackerConfig | None = None) -> None:
         self.config = config or RoiTrackerConfig()
         self._tip: _TemplatePart | None = None
-        self._context: NDArray[np.float32] | None = None
-        self._context_offset = np.zeros(2)
+        self._context: _TemplatePart | None = None
         self._lost = True
         self._lost_frames = 0
         self._shape = (0, 0)
@@ -315,40 +371,29 @@ class RoiTemplateTracker:
         h, w = self._shape
         room = int(min(uv[0], uv[1], w - 1 - uv[0], h - 1 - uv[1])) - 1
         half = max(min(c.context_half_px, room), c.template_half_px)
-        cx, cy = round(uv[0]), round(uv[1])
-        self._context = c.feature(frame[cy - half : cy + half + 1, cx - half : cx + half + 1])
-        self._context_offset = uv - np.array([cx - half, cy - half], dtype=float)
+        self._context = _TemplatePart(frame, uv, half, c)
         self._lost, self._lost_frames = False, 0
 
-    def context_ncc(self, frame: Frame, uv: FloatArray) -> float:
+    def context_ncc(self, frame: Frame, uv: FloatArray, A: FloatArray | None = None) -> float:
         """NCC of the large context template (the jaws around the tip) placed at ``uv``.
 
         Low when the jaws have opened (a single jaw tip still matches the small tip template),
         when most of the tip region is hidden, or when ``uv`` is on something else; -1 when the
         context window does not fit in the frame.
         """
-        assert self._context is not None
-        th, tw = self._context.shape
-        x0, y0 = (int(np.floor(v)) for v in uv - self._context_offset)
-        h, w = self._shape
-        if x0 < 0 or y0 < 0 or x0 + tw + 1 > w or y0 + th + 1 > h:
-            return -1.0
-        patch = self.config.feature(frame[y0 : y0 + th + 1, x0 : x0 + tw + 1])
-        res = cv2.matchTemplate(patch, self._context, cv2.TM_CCOEFF_NORMED)
-        return float(res.max())
+        assert self._context is not None and self._tip is not None
+        self._context.velocity = self._tip.velocity
+        return self._context.score_at(frame, uv, self._tip.A if A is None else A)
 
     def roi_request(self) -> tuple[int, int, int, int] | None:
         """Window ``(x0, y0, w, h)`` of the next frame that ``track`` will read (None: all)."""
         if self._tip is None:
             return None
-        x0, y0, x1, y1 = self._tip.window(self._lost_frames + 1 if self._lost else None)
-        if self._context is not None:  # the context check reads a larger window at the tip
-            th, tw = self._context.shape
-            u, v = self._tip.uv + self._tip.velocity
-            r = max(tw, th) // 2 + self.config.search_margin_px + 2
-            h, w = self._shape
-            x0, y0 = min(x0, max(int(u) - r, 0)), min(y0, max(int(v) - r, 0))
-            x1, y1 = max(x1, min(int(u) + r + 2, w)), max(y1, min(int(v) + r + 2, h))
+        lost = self._lost_frames + 1 if self._lost else None
+        x0, y0, x1, y1 = self._tip.window(lost)
+        if self._context is not None:  # the context check reads a larger window
+            cx0, cy0, cx1, cy1 = self._context.window(lost)
+            x0, y0, x1, y1 = min(x0, cx0), min(y0, cy0), max(x1, cx1), max(y1, cy1)
         return x0, y0, x1 - x0, y1 - y0
 
     def track(self, frame: Frame) -> TipObservation:
@@ -370,12 +415,19 @@ class RoiTemplateTracker:
             if not self._lost:
                 self._lost, self._lost_frames = True, 0
             return TipObservation.lost()
-        uv, ncc, angle = found
-        if self.context_ncc(frame, uv) < c.context_ncc:
+        uv, ncc, A = found
+        assert self._context is not None
+        if self._lost:  # re-centre the context on the re-detected tip
+            self._context.uv, self._context.velocity = uv.copy(), np.zeros(2)
+        ctx = self._context.match(frame, c.context_ncc)
+        if ctx is None or float(np.hypot(*(ctx[0] - uv))) > c.agree_px:
+            # the jaws around the tip no longer look as in the reference (opened, hidden), or
+            # the two templates disagree: not a pixel to report
             if not self._lost:
                 self._lost, self._lost_frames = True, 0
             return TipObservation.lost()
-        self._tip.accept(uv, angle)
+        self._context.accept(ctx[0], ctx[2])
+        self._tip.accept(uv, A)
         self._lost, self._lost_frames = False, 0
         return TipObservation(uv, float(np.clip(ncc, 0.0, 1.0)), True)
 

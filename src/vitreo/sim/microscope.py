@@ -513,6 +513,11 @@ class RenderedMicroscope:
         self._next_frame = 0
         self._started = False
         self.last_frame: RenderedFrame | None = None
+        #: Diagnostics against the ground truth (never fed back): frames, lost frames, restarts,
+        #: and the tracked pixel's error on reported frames (px).
+        self.frames = 0
+        self.lost_frames = 0
+        self.errors_px: list[float] = []
 
     @property
     def camera(self) -> PinholeCamera:
@@ -557,7 +562,22 @@ class RenderedMicroscope:
         else:
             obs = self.tracker.track(frame)
             obs = TipObservation(obs.uv, obs.confidence, obs.ok, t, cam)
+        self.frames += 1
+        if obs.ok:
+            self.errors_px.append(float(np.hypot(*(obs.uv - rendered.tip_uv))))
+        else:
+            self.lost_frames += 1
         return obs
+
+    def stats(self) -> dict[str, float]:
+        """Frames tracked, fraction lost, mean and max error (px) of the reported pixels."""
+        e = np.asarray(self.errors_px)
+        return {
+            "frames": float(self.frames),
+            "loss_rate": self.lost_frames / self.frames if self.frames else 0.0,
+            "mean_error_px": float(e.mean()) if len(e) else math.nan,
+            "max_error_px": float(e.max()) if len(e) else math.nan,
+        }
 
     def poll(self, t_s: float) -> TipObservation | None:
         """Newest observation available by ``t_s`` (exposure + latency), None if nothing new."""
