@@ -20,6 +20,7 @@ from vitreo.report import Section, write_report
 #: (title, "module:function") of every demo step, in order.
 DEMO_STEPS: list[tuple[str, str]] = [
     ("Microscope-to-robot registration", "vitreo.experiments.registration:demo_section"),
+    ("Microscope tool-tip tracking", "vitreo.experiments.tracking:demo_section"),
     ("OmSR reach (Sec. III-B)", "vitreo.experiments.omsr_reach:demo_section"),
     ("OmSR compliance: ILM peel (Sec. III-C)", "vitreo.experiments.omsr_peel:demo_section"),
     ("Intravitreal injection: calibrated IBVS", "vitreo.experiments.injection_demo:demo_section"),

@@ -279,5 +279,5 @@ def demo_section(out_dir: Path, rng: np.random.Generator, console: Console) -> S
         "tracking accuracy, the issue measured CSR-DCF at about 24-37 fps with about 2 px error.",
         [table, t2],
         [fig],
-        "vitreo bench --only tracking --json bench.json",
+        'vitreo demo --only "tool-tip tracking"',
     )
