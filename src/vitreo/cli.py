@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -16,6 +17,11 @@ import typer
 from rich.console import Console
 
 import vitreo
+
+# Headless rendering by default (MuJoCo reads this when it is first imported); a user's own
+# setting wins.
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 console = Console()
 app = typer.Typer(
