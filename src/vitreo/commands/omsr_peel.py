@@ -27,6 +27,12 @@ def peel(
     config: Annotated[
         Path | None, typer.Option(help="TOML configuration (default: configs/omsr/peel.toml).")
     ] = None,
+    workers: Annotated[
+        int,
+        typer.Option(
+            min=1, help="Processes running the trials (results do not depend on it; 2 = bench)."
+        ),
+    ] = 1,
 ) -> None:
     """Run the peel + insertion trials with the compliance loop on and off; print and save."""
     from vitreo.experiments.omsr_peel import load_peel_config, plot_trial, results_table, run_trials
@@ -41,11 +47,13 @@ def peel(
         TimeRemainingColumn(), console=console,
     ) as bar:  # fmt: skip
         task = bar.add_task("trials", total=trials)
-        result = run_trials(trials, seed, cfg, lambda k: bar.update(task, completed=k))
+        result = run_trials(
+            trials, seed, cfg, lambda k: bar.update(task, completed=k), workers=workers
+        )
     console.print(results_table(result).to_rich())
     console.print(
         f"simulated {result.simulated_s:.0f} s in {result.wall_s:.1f} s wall "
-        f"(real-time factor {result.simulated_s / result.wall_s:.1f})"
+        f"(real-time factor {result.simulated_s / result.wall_s:.1f}, {workers} worker(s))"
     )
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)

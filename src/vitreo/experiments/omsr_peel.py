@@ -22,8 +22,12 @@ setpoints (the open-loop position control of issue 3's robot); see docs/complian
 from __future__ import annotations
 
 import math
+import multiprocessing
+import multiprocessing.context
+import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -360,24 +364,62 @@ class PeelResult:
         }
 
 
+def _trial_job(job: tuple[PeelConfig, int, int, bool]) -> TrialRecord:
+    """One arm of one trial, seeded by ``trial_rng(seed, trial)`` (a process-pool task)."""
+    cfg, seed, trial, compliance = job
+    return run_trial(cfg, trial_rng(seed, trial), compliance=compliance)
+
+
+def _pool_context() -> multiprocessing.context.BaseContext:
+    """``fork`` where the platform has it (the workers inherit the loaded modules and the
+    compiled kernels, so they start in milliseconds), else the platform's default."""
+    if "fork" in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context()
+
+
+def default_workers() -> int:
+    """``min(2, os.cpu_count())``: the pooled setting of the benchmark."""
+    return max(1, min(2, os.cpu_count() or 1))
+
+
 def run_trials(
     trials: int,
     seed: int,
     config: PeelConfig | None = None,
     progress: Callable[[int], None] | None = None,
+    workers: int = 1,
 ) -> PeelResult:
-    """``trials`` seeded trials with compliance on, and the same with it off."""
+    """``trials`` seeded trials with compliance on, and the same with it off.
+
+    ``workers`` > 1 runs the arms in a process pool of that many workers. Every arm is seeded
+    by ``trial_rng(seed, trial)`` alone and the records come back in trial order, so the result
+    does not depend on ``workers`` (tested); only the wall time does. ``wall_s`` includes the
+    pool's start-up.
+    """
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     cfg = config if config is not None else load_peel_config()
     on: list[TrialRecord] = []
     off: list[TrialRecord] = []
+    jobs = [(cfg, seed, i, arm) for i in range(trials) for arm in (True, False)]
     t0 = time.perf_counter()
-    for i in range(trials):
-        on.append(run_trial(cfg, trial_rng(seed, i), compliance=True))
-        off.append(run_trial(cfg, trial_rng(seed, i), compliance=False))
-        if progress is not None:
-            progress(i + 1)
+    if workers == 1:
+        records: Iterable[TrialRecord] = map(_trial_job, jobs)
+        pool = None
+    else:
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=_pool_context())
+        records = pool.map(_trial_job, jobs)
+    try:
+        for k, rec in enumerate(records):
+            (on if k % 2 == 0 else off).append(rec)
+            if k % 2 == 1 and progress is not None:
+                progress(k // 2 + 1)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     wall = time.perf_counter() - t0
     simulated = float(sum(r.t_s[-1] for r in on) + sum(r.t_s[-1] for r in off))
     return PeelResult(summarise(on, cfg), summarise(off, cfg), on[0], off[0], simulated, wall)
