@@ -1,13 +1,18 @@
 """Benchmark ``peel_trials`` (issue 4): simulated seconds per wall second of the Sec. III-C trials.
 
 Runs seeded peel + insertion trials (compliance on and off, as ``vitreo omsr peel`` does) and
-reports ``real_time_factor`` = simulated s / wall s, goal >= 50. Peer in the same run: the plant
+reports simulated s / wall s, goal >= 50: ``single_process_real_time_factor`` (one process) and
+``real_time_factor``, the same trials in a process pool of ``workers`` = ``min(2, os.cpu_count())``
+(``run_trials(..., workers=...)``, what ``vitreo omsr peel --workers 2`` does; the trials are
+independent and seeded alone, so the pooled results are identical; its wall time includes the
+pool's start-up). ``results_identical`` checks that on the summaries. Peer in the same run: the plant
 and the position loop alone (issue-3 ``OmsrRobot`` + ``OmsrPositionController`` + reading the true
 tool pose + applying the contact force), replaying the first trial's setpoints and forces: the
 ceiling any force loop on this plant can reach; ``ratio_rtf_ours_over_peer`` is also the share of
 our tick that this floor takes.
 
-``cpu_real_time_factor`` uses the process's CPU time (informative; the goal is on wall time). The
+``cpu_real_time_factor`` uses the process's CPU time of the single-process run (informative; the
+goal is on wall time); ``us_per_tick`` and the peer ratio are of the single-process run too. The
 plant's drives are compiled (numba): their one-time load (``jit_warm_up_s``) is done before the
 clocks start.
 
@@ -16,13 +21,14 @@ Run: ``vitreo bench --only peel_trials --json benchmarks/results/peel_trials.jso
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Any
 
 import numpy as np
 
 from vitreo.control.omsr_position import OmsrPositionController, PositionLoopConfig
-from vitreo.experiments.omsr_peel import load_peel_config, run_trials
+from vitreo.experiments.omsr_peel import default_workers, load_peel_config, run_trials
 from vitreo.kinematics.omsr import OmsrGeometry, OmsrKinematics
 from vitreo.kinematics.omsr_model import OmsrModel
 from vitreo.sim import omsr_drives_kernel
@@ -60,10 +66,18 @@ def _plant_only(setpoints: np.ndarray, forces: np.ndarray) -> float:
 def run(quick: bool) -> dict[str, Any]:
     trials = 1 if quick else 4
     jit_s = omsr_drives_kernel.warm_up()  # one-time load of the compiled drives, not timed
+    cfg = load_peel_config()
     c0 = time.process_time()
-    result = run_trials(trials, seed=0, config=load_peel_config())
+    result = run_trials(trials, seed=0, config=cfg, workers=1)
     cpu = time.process_time() - c0
-    rtf = result.simulated_s / result.wall_s
+    single_rtf = result.simulated_s / result.wall_s
+    workers = default_workers()
+    pooled = run_trials(trials, seed=0, config=cfg, workers=workers)
+    rtf = pooled.simulated_s / pooled.wall_s
+    # as JSON text: a NaN statistic compares equal to itself there
+    identical = json.dumps([pooled.compliance, pooled.no_compliance]) == json.dumps(
+        [result.compliance, result.no_compliance]
+    )
     ticks = int(result.simulated_s * 1000)
     ex = result.example_on
     plant_wall = _plant_only(ex.p_setpoint_m, ex.force_true_N)
@@ -71,13 +85,18 @@ def run(quick: bool) -> dict[str, Any]:
     return {
         "trials_per_arm": trials,
         "simulated_s": result.simulated_s,
-        "wall_s": result.wall_s,
+        "wall_s": pooled.wall_s,
+        "workers": workers,
         "real_time_factor": rtf,
+        "single_process_wall_s": result.wall_s,
+        "single_process_real_time_factor": single_rtf,
         "cpu_real_time_factor": result.simulated_s / cpu,
+        "pool_speed_up": rtf / single_rtf,
+        "results_identical": identical,
         "jit_warm_up_s": jit_s,
         "us_per_tick": result.wall_s / ticks * 1e6,
         "peer_plant_and_position_loop_real_time_factor": plant_rtf,
-        "ratio_rtf_ours_over_peer": rtf / plant_rtf,
+        "ratio_rtf_ours_over_peer": single_rtf / plant_rtf,
         "goal_real_time_factor": GOAL_REAL_TIME_FACTOR,
-        "meets_goal": rtf >= GOAL_REAL_TIME_FACTOR,
+        "meets_goal": bool(identical and rtf >= GOAL_REAL_TIME_FACTOR),
     }
