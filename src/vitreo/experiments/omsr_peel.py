@@ -15,6 +15,9 @@ paper: mean 25.9, mode 11.58, median 14.2, std 24.6 mN), time above F_d, thresho
 35.2 um) and the master-to-robot tracking error (true tip vs. the mapped, filtered master command,
 while the master is connected).
 
+The simulated world's haptic handle and mini40 are the compiled, bit-identical subclasses of
+their references (:mod:`vitreo.sim.peel_compiled`); the controllers are plain Python.
+
 Position loop: the setpoint goes through the nominal inverse kinematics to the drives' joint
 setpoints (the open-loop position control of issue 3's robot); see docs/compliance.md.
 """
@@ -52,10 +55,11 @@ from vitreo.sensing.force import (
     Mini40Sensor,
     Mini40Spec,
 )
-from vitreo.sim.haptic import HapticDeviceConfig, ScriptedOperator, SimHapticDevice
+from vitreo.sim.haptic import HapticDeviceConfig, ScriptedOperator
 from vitreo.sim.omsr_drives import default_drive_params
 from vitreo.sim.omsr_robot import MotionErrorModel, OmsrRobot, PlantErrors
 from vitreo.sim.operator import OperatorConfig, peel_and_insertion_path
+from vitreo.sim.peel_compiled import CompiledHapticDevice, CompiledMini40Sensor
 from vitreo.sim.tissue import EyePhantom, TissueConfig
 
 FloatArray = NDArray[np.float64]
@@ -135,7 +139,7 @@ def run_trial(config: PeelConfig, rng: np.random.Generator, compliance: bool = T
     path, p_start, _ = peel_and_insertion_path(
         rng_path, phantom, config.teleop.motion_scale, config.operator
     )
-    device = SimHapticDevice(ScriptedOperator(path), config.haptic)
+    device = CompiledHapticDevice(ScriptedOperator(path), config.haptic)
     teleop = TeleopMapping(config.teleop)
     kin = OmsrKinematics(OmsrGeometry())
     drives = default_drive_params()
@@ -151,7 +155,7 @@ def run_trial(config: PeelConfig, rng: np.random.Generator, compliance: bool = T
     position.reset(robot.measured_jp)
     if config.sensor == "mini40":
         T_robot_sensor = np.diag([1.0, -1.0, -1.0, 1.0])  # sensor z up = robot -z (depth is +z)
-        sensor: Mini40Sensor | FBGToolSensor = Mini40Sensor(
+        sensor: Mini40Sensor | FBGToolSensor = CompiledMini40Sensor(
             rng_sensor, T_robot_sensor, Mini40Spec(sample_rate_hz=config.control_rate_hz)
         )
     else:
