@@ -1,14 +1,17 @@
-"""The compiled haptic handle and mini40 against their pure-Python references, bit for bit."""
+"""The compiled haptic handle, mini40 and eye phantom against their pure-Python references, bit
+for bit, on random inputs (and, for the phantom, on paths that visit every membrane state)."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import pytest
 
 from vitreo.sensing.force import Mini40Sensor, Mini40Spec
 from vitreo.sim.haptic import HapticDeviceConfig, OperatorPath, ScriptedOperator, SimHapticDevice
-from vitreo.sim.peel_compiled import CompiledHapticDevice, CompiledMini40Sensor
+from vitreo.sim.peel_compiled import CompiledEyePhantom, CompiledHapticDevice, CompiledMini40Sensor
+from vitreo.sim.tissue import EyePhantom, MembraneState, TissueConfig
 
 
 def _random_path(rng: np.random.Generator, n: int) -> OperatorPath:
@@ -75,3 +78,87 @@ def test_compiled_mini40_equals_the_reference_bit_for_bit():
             stamps.add(a.stamp_s)
         # new samples beyond two noise blocks (512 samples each): the refills were exercised
         assert len(stamps) > 1100
+
+
+# ---------------------------------------------------------------------------------- tissue
+_STATE = ("membrane", "peeled_m", "tension_N", "punctured", "max_tension_N", "last_force")
+
+
+def _replay(inputs, cfg=None, seed: int = 4) -> set[str]:
+    """Feed the same (dt, p, jaw, tool) sequence to both phantoms; compare every force and the
+    public state after every step; return the membrane states visited."""
+    ref = EyePhantom(cfg, np.random.default_rng(seed))
+    fast = CompiledEyePhantom(cfg, np.random.default_rng(seed))
+    seen = set()
+    for k, (dt, p, jaw, tool) in enumerate(inputs):
+        a = ref.step(dt, p, jaw, tool)
+        b = fast.step(dt, p, jaw, tool)
+        assert a == b, k
+        for name in _STATE:
+            assert getattr(ref, name) == getattr(fast, name), (k, name)
+        seen.add(str(ref.membrane) + ("+punctured" if ref.punctured else ""))
+    return seen
+
+
+def _grasp_and_pull(rng: np.random.Generator, ph: EyePhantom, speed: float) -> list:
+    """Jaws open above the flap, close on it, pull away along a random direction at ``speed``
+    (m/s) with a small random walk, then reopen."""
+    s = np.asarray(ph.flap_site)
+    n = s - np.asarray(ph.config.eye_center_m)
+    n /= np.linalg.norm(n)
+    out = []
+    p = s - 20e-6 * n
+    for k in range(30):
+        out.append((1e-3, tuple(p.tolist()), 0.3 if k < 10 else 0.0, "forceps"))
+    u = -n + rng.normal(0.0, 0.3, 3)
+    u /= np.linalg.norm(u)
+    for _ in range(900):
+        p = p + speed * 1e-3 * u + rng.normal(0.0, 2e-7, 3)
+        out.append((1e-3, tuple(p.tolist()), 0.0, "forceps"))
+    out.append((1e-3, tuple(p.tolist()), 0.3, "forceps"))
+    return out
+
+
+def _needle_in(ph: EyePhantom, depth_m: float) -> list:
+    """The needle pushed along the normal at the puncture site to ``depth_m``, then back out."""
+    s = np.asarray(ph.puncture_site)
+    n = s - np.asarray(ph.config.eye_center_m)
+    n /= np.linalg.norm(n)
+    d = np.concatenate([np.linspace(-1e-4, depth_m, 600), np.linspace(depth_m, -1e-4, 300)])
+    return [(1e-3, tuple((s + di * n).tolist()), 0.0, "needle") for di in d]
+
+
+def test_compiled_phantom_equals_the_reference_bit_for_bit():
+    rng = np.random.default_rng(9)
+    ph = EyePhantom(None, np.random.default_rng(4))
+    seen: set[str] = set()
+    # slow pulls peel (and may detach), fast ones tear; then the needle punctures and goes deep
+    for speed in (0.5e-3, 2e-3, 8e-3, 30e-3):
+        seen |= _replay(_grasp_and_pull(rng, ph, speed))
+    seen |= _replay(_needle_in(ph, 6e-4))
+    # random tips near the fundus with random jaws and tools (contact, friction, other tools)
+    c = np.asarray(ph.config.eye_center_m)
+    dirs = rng.normal(size=(800, 3)) * [0.2, 0.2, 1.0] + [0.0, 0.0, 3.0]
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    radii = ph.config.fundus_radius_m + rng.normal(0.0, 1e-4, 800)
+    tools = rng.choice(["forceps", "needle", "scissors"], 800)
+    inputs = [
+        (float(rng.choice([1e-3, 5e-4])), tuple((c + r * u).tolist()), float(j), str(t))
+        for u, r, j, t in zip(dirs, radii, rng.uniform(0.0, 0.4, 800), tools, strict=True)
+    ]
+    seen |= _replay(inputs, TissueConfig(friction_coefficient=0.3), seed=6)
+    for state in ("grasped", "torn", "released", "adhered+punctured"):
+        assert state in seen, seen  # the branches were exercised
+
+
+def test_compiled_phantom_reset_and_errors_match():
+    fast = CompiledEyePhantom(None, np.random.default_rng(1))
+    ref = EyePhantom(None, np.random.default_rng(1))
+    for ph in (ref, fast):
+        ph.step(1e-3, ph.puncture_site, 0.0, "needle")
+        ph.reset()
+    for name in _STATE:
+        assert getattr(ref, name) == getattr(fast, name), name
+    assert fast.membrane is MembraneState.ADHERED and not fast.punctured
+    with pytest.raises(ValueError, match="eye centre"):
+        fast.step(1e-3, fast.config.eye_center_m)

@@ -15,8 +15,9 @@ paper: mean 25.9, mode 11.58, median 14.2, std 24.6 mN), time above F_d, thresho
 35.2 um) and the master-to-robot tracking error (true tip vs. the mapped, filtered master command,
 while the master is connected).
 
-The simulated world's haptic handle and mini40 are the compiled, bit-identical subclasses of
-their references (:mod:`vitreo.sim.peel_compiled`); the controllers are plain Python.
+The simulated world's haptic handle, mini40 and eye phantom are the compiled, bit-identical
+subclasses of their references (:mod:`vitreo.sim.peel_compiled`); the controllers are plain
+Python.
 
 Position loop: the setpoint goes through the nominal inverse kinematics to the drives' joint
 setpoints (the open-loop position control of issue 3's robot); see docs/compliance.md.
@@ -59,8 +60,12 @@ from vitreo.sim.haptic import HapticDeviceConfig, ScriptedOperator
 from vitreo.sim.omsr_drives import default_drive_params
 from vitreo.sim.omsr_robot import MotionErrorModel, OmsrRobot, PlantErrors
 from vitreo.sim.operator import OperatorConfig, peel_and_insertion_path
-from vitreo.sim.peel_compiled import CompiledHapticDevice, CompiledMini40Sensor
-from vitreo.sim.tissue import EyePhantom, TissueConfig
+from vitreo.sim.peel_compiled import (
+    CompiledEyePhantom,
+    CompiledHapticDevice,
+    CompiledMini40Sensor,
+)
+from vitreo.sim.tissue import TissueConfig
 
 FloatArray = NDArray[np.float64]
 
@@ -135,7 +140,7 @@ def run_trial(config: PeelConfig, rng: np.random.Generator, compliance: bool = T
     """Simulate one peel + insertion trial; ``compliance=False`` is the position loop alone."""
     dt = 1.0 / config.control_rate_hz
     rng_tissue, rng_path, rng_robot, rng_sensor = rng.spawn(4)
-    phantom = EyePhantom(config.tissue, rng_tissue)
+    phantom = CompiledEyePhantom(config.tissue, rng_tissue)
     path, p_start, _ = peel_and_insertion_path(
         rng_path, phantom, config.teleop.motion_scale, config.operator
     )

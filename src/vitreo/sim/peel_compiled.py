@@ -1,8 +1,9 @@
-"""Compiled (numba) simulation pieces of the peel trial: the 3 kHz haptic handle and the mini40.
+"""Compiled (numba) simulation pieces of the peel trial: haptic handle, mini40, eye phantom.
 
-:class:`CompiledHapticDevice` and :class:`CompiledMini40Sensor` are drop-in subclasses of the
-pure-Python references :class:`~vitreo.sim.haptic.SimHapticDevice` and
-:class:`~vitreo.sensing.force.Mini40Sensor`: same constructor, same interface, the same results
+:class:`CompiledHapticDevice`, :class:`CompiledMini40Sensor` and :class:`CompiledEyePhantom` are
+drop-in subclasses of the pure-Python references :class:`~vitreo.sim.haptic.SimHapticDevice`,
+:class:`~vitreo.sensing.force.Mini40Sensor` and :class:`~vitreo.sim.tissue.EyePhantom`: same
+constructor, same interface, the same results
 bit for bit (the kernels below repeat the references' arithmetic operation for operation, in the
 same order, without fast-math; tested on random inputs in ``tests/test_peel_compiled.py``). They
 are simulation, not product code: a lab replaces them by its Sigma.7 and its ATI sensor.
@@ -11,6 +12,8 @@ are simulation, not product code: a lab replaces them by its Sigma.7 and its ATI
 - The mini40: its noise is drawn from the same Generator, in the same blocks
   (``standard_normal((_NOISE_BLOCK, 3))``) and the same order as the reference's
   ``_NoiseStream``; the kernel reads the rows, updates the bias random walk and quantises.
+- The phantom: fundus contact, friction, needle puncture and the membrane's state machine in one
+  kernel call per tick, the state in one float64 array.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from numpy.typing import NDArray
 from vitreo.control.teleop import HapticReading
 from vitreo.sensing.force import _NOISE_BLOCK, Mini40Sensor, Mini40Spec, WrenchSample
 from vitreo.sim.haptic import HapticDeviceConfig, ScriptedOperator, SimHapticDevice
+from vitreo.sim.tissue import EyePhantom, MembraneState, TissueConfig, Vec3
 
 FloatArray = NDArray[np.float64]
 
@@ -222,4 +226,285 @@ def warm_up() -> float:
     advance_handle(st, np.zeros((2, 3)), np.array([1e-3, 1.0, 1.0, 1.0]), 1e-3)
     mp = np.ones(9)
     mini40_sample(np.zeros(6), np.zeros((2, 3)), np.eye(3), mp, 0.0, 0.0, 0.0, 1.0)
+    tissue_step(np.zeros(24), np.ones(31), np.zeros((1, 3)), 1e-3, 0.0, 0.0, 0.0, 0.0, 0)
     return time.perf_counter() - t0
+
+
+# ---------------------------------------------------------------------------------- tissue
+# EyePhantom state ts (24,): membrane code, peeled length, tension, punctured, max tension,
+# needle entry (3), previous indentation, has it, previous tip (3), has it, jaws were open,
+# peel front (3), grip point (3), last force (3)
+_MEMBRANE_CODES = (
+    MembraneState.ADHERED,
+    MembraneState.GRASPED,
+    MembraneState.TORN,
+    MembraneState.RELEASED,
+    MembraneState.DETACHED,
+)
+_TOOL_CODE = {"forceps": 0, "needle": 1}
+
+
+def _tissue_step(
+    S: FloatArray,
+    P: FloatArray,
+    W: FloatArray,
+    dt: float,
+    px: float,
+    py: float,
+    pz: float,
+    jaw: float,
+    tool: int,
+) -> tuple[float, float, float]:
+    """:meth:`EyePhantom.step` (with ``_membrane``) on the state ``S``: the force on the tool (N).
+
+    ``P``: the parameters (see :meth:`CompiledEyePhantom._parameters`); ``W`` (n, 3): the
+    adhesion harmonics (a, k, phase); ``tool``: 0 forceps, 1 needle, 2 another tool."""
+    cx, cy, cz = P[0], P[1], P[2]
+    rx, ry, rz = px - cx, py - cy, pz - cz
+    r = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if not r > 0.0:
+        raise ValueError("tool tip at the eye centre: no surface normal")
+    nx, ny, nz = rx / r, ry / r, rz / r
+    d = r - P[3]
+    dd = 0.0 if S[9] == 0.0 else (d - S[8]) / dt
+    if S[13] == 0.0:
+        vx = vy = vz = 0.0
+    else:
+        vx, vy, vz = (px - S[10]) / dt, (py - S[11]) / dt, (pz - S[12]) / dt
+    S[8] = d
+    S[9] = 1.0
+    S[10], S[11], S[12] = px, py, pz
+    S[13] = 1.0
+    fx = fy = fz = 0.0
+    F0 = P[4]
+    d0 = P[5]
+
+    at_puncture = False
+    if tool == 1:
+        lx, ly, lz = px - P[23], py - P[24], pz - P[25]
+        ln = lx * nx + ly * ny + lz * nz
+        lat2 = lx * lx + ly * ly + lz * lz - ln * ln
+        at_puncture = S[3] != 0.0 or lat2 <= P[26] ** 2
+
+    if at_puncture and S[3] != 0.0:
+        fn = 0.0
+        if d > 0.0:
+            fn = P[29] * math.tanh(dd / P[8])
+            dl = d - P[28]
+            if dl > 0.0:
+                el = F0 * (math.exp(dl / d0) - 1.0)
+                fn += max(0.0, el + P[6] * (el + F0) / d0 * dd)
+            ex, ey, ez = px - S[5], py - S[6], pz - S[7]
+            en = ex * nx + ey * ny + ez * nz
+            kl = P[30]
+            fx -= kl * (ex - en * nx)
+            fy -= kl * (ey - en * ny)
+            fz -= kl * (ez - en * nz)
+        fx -= fn * nx
+        fy -= fn * ny
+        fz -= fn * nz
+    elif d > 0.0:
+        el = F0 * (math.exp(d / d0) - 1.0)
+        fn = el + P[6] * (el + F0) / d0 * dd
+        if fn < 0.0:
+            fn = 0.0
+        if at_puncture and fn > P[27]:
+            S[3] = 1.0
+            S[5], S[6], S[7] = px, py, pz
+            fn = P[29]
+        fx -= fn * nx
+        fy -= fn * ny
+        fz -= fn * nz
+        vn = vx * nx + vy * ny + vz * nz
+        tx, ty, tz = vx - vn * nx, vy - vn * ny, vz - vn * nz
+        vt = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if vt > 0.0 and P[7] > 0.0:
+            ft = P[7] * fn * math.tanh(vt / P[8]) / vt
+            fx -= ft * tx
+            fy -= ft * ty
+            fz -= ft * tz
+
+    if tool == 0:
+        mx, my, mz = _membrane_force(S, P, W, dt, px, py, pz, d, jaw)
+        fx += mx
+        fy += my
+        fz += mz
+    S[21], S[22], S[23] = fx, fy, fz
+    return fx, fy, fz
+
+
+def _membrane_force(
+    S: FloatArray,
+    P: FloatArray,
+    W: FloatArray,
+    dt: float,
+    px: float,
+    py: float,
+    pz: float,
+    d: float,
+    jaw: float,
+) -> tuple[float, float, float]:
+    """:meth:`EyePhantom._membrane` on the state ``S``."""
+    if jaw >= P[15]:
+        S[14] = 1.0
+    state = S[0]
+    if state == 0.0:  # adhered
+        near = (px - P[9]) ** 2 + (py - P[10]) ** 2 + (pz - P[11]) ** 2 <= P[12] ** 2
+        if S[14] != 0.0 and jaw <= P[14] and near and d >= -P[13]:
+            S[0] = 1.0
+            S[15], S[16], S[17] = P[9], P[10], P[11]
+            S[18], S[19], S[20] = px, py, pz
+        return 0.0, 0.0, 0.0
+    if state != 1.0:  # not grasped
+        S[2] = 0.0
+        return 0.0, 0.0, 0.0
+    if jaw >= P[15]:
+        S[0] = 3.0  # released
+        S[2] = 0.0
+        return 0.0, 0.0, 0.0
+    ux, uy, uz = px - S[15], py - S[16], pz - S[17]
+    L = math.sqrt(ux * ux + uy * uy + uz * uz)
+    L_rest = math.sqrt((S[18] - S[15]) ** 2 + (S[19] - S[16]) ** 2 + (S[20] - S[17]) ** 2)
+    L_rest += S[1]
+    k = P[16] / (P[17] + S[1])
+    ten = k * (L - L_rest)
+    if ten < 0.0:
+        ten = 0.0
+    xi = 0.0
+    s_peel = S[1]
+    for w in range(W.shape[0]):
+        xi += W[w, 0] * math.sin(W[w, 1] * s_peel + W[w, 2])
+    f_peel = P[18] * (1.0 + P[19] * xi)
+    if ten > f_peel:
+        ds = (ten - f_peel) / (k + f_peel / (dt * P[20]))
+        ten = ten - k * ds
+        if ten > P[21]:
+            S[0] = 2.0  # torn
+            S[2] = 0.0
+            return 0.0, 0.0, 0.0
+        S[1] += ds
+        if S[1] >= P[22]:
+            S[0] = 4.0  # detached
+            S[2] = 0.0
+            return 0.0, 0.0, 0.0
+    S[2] = ten
+    if ten > S[4]:
+        S[4] = ten
+    if L <= 0.0:
+        return 0.0, 0.0, 0.0
+    s = -ten / L
+    return s * ux, s * uy, s * uz
+
+
+_membrane_force = _jit(_membrane_force)
+tissue_step = _jit(_tissue_step)
+"""The compiled :func:`_tissue_step` (``tissue_step.py_func`` is its Python source)."""
+
+
+class CompiledEyePhantom(EyePhantom):
+    """:class:`EyePhantom` with :meth:`step` compiled; the same forces and states bit for bit.
+
+    The state lives in one float64 array; ``membrane``, ``peeled_m``, ``tension_N``,
+    ``punctured``, ``max_tension_N`` and ``last_force`` are read from it (and ``reset`` writes
+    it). The reference's private ``_prev_*``, ``_entry``, ``_front``, ``_grip`` are not kept.
+    """
+
+    def __init__(self, config: TissueConfig | None = None, rng: np.random.Generator | None = None):
+        self._S = np.zeros(24)
+        super().__init__(config, rng)
+        self._P = self._parameters()
+        self._W = np.array(self._waves, dtype=np.float64).reshape(-1, 3)
+
+    def _parameters(self) -> FloatArray:
+        c = self.config
+        return np.array(
+            [
+                *self._c,
+                c.fundus_radius_m,
+                c.contact_F0_N,
+                c.contact_d0_m,
+                c.relaxation_time_s,
+                c.friction_coefficient,
+                c.friction_speed_m_per_s,
+                *self.flap_site,
+                c.grasp_radius_m,
+                c.grasp_max_gap_m,
+                c.jaw_closed_rad,
+                c.jaw_open_rad,
+                c.membrane_EA_N,
+                c.membrane_initial_length_m,
+                c.peel_force_N,
+                c.peel_force_variation,
+                c.peel_rate_scale_m_per_s,
+                c.tear_force_N,
+                c.membrane_length_m,
+                *self.puncture_site,
+                c.puncture_radius_m,
+                c.puncture_force_N,
+                c.layer_thickness_m,
+                c.needle_friction_N,
+                c.needle_lateral_stiffness_N_per_m,
+            ],
+            dtype=np.float64,
+        )
+
+    def reset(self) -> None:
+        super().reset()
+        S = self._S
+        S[:] = 0.0
+        S[5:8] = self.puncture_site
+
+    # the reference's public state, stored in the array (reset() assigns through these)
+    @property  # type: ignore[override]
+    def membrane(self) -> MembraneState:
+        return _MEMBRANE_CODES[int(self._S[0])]
+
+    @membrane.setter
+    def membrane(self, value: MembraneState) -> None:
+        self._S[0] = float(_MEMBRANE_CODES.index(MembraneState(value)))
+
+    @property  # type: ignore[override]
+    def peeled_m(self) -> float:
+        return float(self._S[1])
+
+    @peeled_m.setter
+    def peeled_m(self, value: float) -> None:
+        self._S[1] = value
+
+    @property  # type: ignore[override]
+    def tension_N(self) -> float:
+        return float(self._S[2])
+
+    @tension_N.setter
+    def tension_N(self, value: float) -> None:
+        self._S[2] = value
+
+    @property  # type: ignore[override]
+    def punctured(self) -> bool:
+        return bool(self._S[3] != 0.0)
+
+    @punctured.setter
+    def punctured(self, value: bool) -> None:
+        self._S[3] = 1.0 if value else 0.0
+
+    @property  # type: ignore[override]
+    def max_tension_N(self) -> float:
+        return float(self._S[4])
+
+    @max_tension_N.setter
+    def max_tension_N(self, value: float) -> None:
+        self._S[4] = value
+
+    @property  # type: ignore[override]
+    def last_force(self) -> Vec3:
+        S = self._S
+        return (float(S[21]), float(S[22]), float(S[23]))
+
+    @last_force.setter
+    def last_force(self, value: Vec3) -> None:
+        self._S[21], self._S[22], self._S[23] = value
+
+    def step(self, dt: float, p: Vec3, jaw_rad: float = 0.0, tool: str = "forceps") -> Vec3:
+        return tissue_step(
+            self._S, self._P, self._W, dt, p[0], p[1], p[2], jaw_rad, _TOOL_CODE.get(tool, 2)
+        )
