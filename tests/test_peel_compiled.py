@@ -8,9 +8,17 @@ import math
 import numpy as np
 import pytest
 
+from vitreo.kinematics.omsr import KinematicsError, OmsrGeometry, OmsrKinematics
 from vitreo.sensing.force import Mini40Sensor, Mini40Spec
 from vitreo.sim.haptic import HapticDeviceConfig, OperatorPath, ScriptedOperator, SimHapticDevice
-from vitreo.sim.peel_compiled import CompiledEyePhantom, CompiledHapticDevice, CompiledMini40Sensor
+from vitreo.sim.omsr_drives import default_drive_params
+from vitreo.sim.omsr_robot import MotionErrorModel, OmsrRobot, PlantErrors
+from vitreo.sim.peel_compiled import (
+    CompiledEyePhantom,
+    CompiledHapticDevice,
+    CompiledMini40Sensor,
+    CompiledOmsrRobot,
+)
 from vitreo.sim.tissue import EyePhantom, MembraneState, TissueConfig
 
 
@@ -162,3 +170,39 @@ def test_compiled_phantom_reset_and_errors_match():
     assert fast.membrane is MembraneState.ADHERED and not fast.punctured
     with pytest.raises(ValueError, match="eye centre"):
         fast.step(1e-3, fast.config.eye_center_m)
+
+
+# ---------------------------------------------------------------------------------- robot tip
+def test_compiled_robot_tip_equals_the_reference_bit_for_bit():
+    rng = np.random.default_rng(13)
+    drives = default_drive_params()
+    kin = OmsrKinematics(OmsrGeometry())
+    for trial in range(3):
+        errors = PlantErrors.draw(OmsrGeometry(), MotionErrorModel(), drives, rng)
+        p0 = np.array([0.0, 0.0, 0.011]) + rng.normal(0.0, 1e-3, 3)
+        q0 = [*kin.inverse_actuated(p0).tolist(), float(rng.uniform(-1, 1)), 0.1]
+        ref = OmsrRobot(errors, q0, drives)
+        fast = CompiledOmsrRobot(errors, q0, drives)
+        sp = list(q0)
+        for k in range(700):
+            if k % 50 == 0:  # new setpoints: the drives move (backlash, roll, jaws)
+                step = rng.normal(0.0, 1.0, 5) * [5e-4, 0.1, 5e-4, 0.5, 0.1]
+                sp = (np.asarray(q0) + step).tolist()
+            f = tuple(rng.normal(0.0, 0.05, 3).tolist()) if k % 7 else (0.0, 0.0, 0.0)
+            for robot in (ref, fast):
+                robot.servo_jp(sp)
+                robot.step()
+                robot.apply_external_force(f)
+            tip = fast.true_tip_xyz()
+            assert tip == ref.true_tip_xyz(), (trial, k)
+            assert fast.true_jaw_rad() == ref.true_jaw_rad()
+        # and the same floats as the reference's full pose path
+        assert tip == tuple(fast.true_tool_state().T_robot_tool[:3, 3].tolist())
+        fast.reset(q0)
+        ref.reset(q0)
+        assert fast.true_tip_xyz() == ref.true_tip_xyz()  # unloaded again after reset
+    # where the linkage cannot close both raise the reference's error
+    for robot in (ref, fast):
+        robot.drives._S[2, 0] = 1.0  # the LOAD row: an impossible push-rod elongation
+        with pytest.raises(KinematicsError, match="linkage"):
+            robot.true_tip_xyz()

@@ -15,9 +15,9 @@ paper: mean 25.9, mode 11.58, median 14.2, std 24.6 mN), time above F_d, thresho
 35.2 um) and the master-to-robot tracking error (true tip vs. the mapped, filtered master command,
 while the master is connected).
 
-The simulated world's haptic handle, mini40 and eye phantom are the compiled, bit-identical
-subclasses of their references (:mod:`vitreo.sim.peel_compiled`); the controllers are plain
-Python.
+The simulated world's haptic handle, mini40, eye phantom and robot tip are the compiled,
+bit-identical subclasses of their references (:mod:`vitreo.sim.peel_compiled`); the controllers
+are plain Python.
 
 Position loop: the setpoint goes through the nominal inverse kinematics to the drives' joint
 setpoints (the open-loop position control of issue 3's robot); see docs/compliance.md.
@@ -58,12 +58,13 @@ from vitreo.sensing.force import (
 )
 from vitreo.sim.haptic import HapticDeviceConfig, ScriptedOperator
 from vitreo.sim.omsr_drives import default_drive_params
-from vitreo.sim.omsr_robot import MotionErrorModel, OmsrRobot, PlantErrors
+from vitreo.sim.omsr_robot import MotionErrorModel, PlantErrors
 from vitreo.sim.operator import OperatorConfig, peel_and_insertion_path
 from vitreo.sim.peel_compiled import (
     CompiledEyePhantom,
     CompiledHapticDevice,
     CompiledMini40Sensor,
+    CompiledOmsrRobot,
 )
 from vitreo.sim.tissue import TissueConfig
 
@@ -150,7 +151,7 @@ def run_trial(config: PeelConfig, rng: np.random.Generator, compliance: bool = T
     drives = default_drive_params()
     errors = PlantErrors.draw(OmsrGeometry(), config.motion_error, drives, rng_robot)
     q0 = [*kin.inverse_actuated(p_start).tolist(), 0.0, 0.0]
-    robot = OmsrRobot(errors, q0, drives, dt)
+    robot = CompiledOmsrRobot(errors, q0, drives, dt)
     bl = tuple(d.backlash for d in drives[:3]) if config.backlash_compensation else None
     position = OmsrPositionController(
         OmsrModel(kin),

@@ -1,8 +1,9 @@
-"""Compiled (numba) simulation pieces of the peel trial: haptic handle, mini40, eye phantom.
+"""Compiled (numba) simulation pieces of the peel trial: haptic handle, mini40, eye phantom, tip.
 
-:class:`CompiledHapticDevice`, :class:`CompiledMini40Sensor` and :class:`CompiledEyePhantom` are
-drop-in subclasses of the pure-Python references :class:`~vitreo.sim.haptic.SimHapticDevice`,
-:class:`~vitreo.sensing.force.Mini40Sensor` and :class:`~vitreo.sim.tissue.EyePhantom`: same
+:class:`CompiledHapticDevice`, :class:`CompiledMini40Sensor`, :class:`CompiledEyePhantom` and
+:class:`CompiledOmsrRobot` are drop-in subclasses of the pure-Python references
+:class:`~vitreo.sim.haptic.SimHapticDevice`, :class:`~vitreo.sensing.force.Mini40Sensor`,
+:class:`~vitreo.sim.tissue.EyePhantom` and :class:`~vitreo.sim.omsr_robot.OmsrRobot`: same
 constructor, same interface, the same results
 bit for bit (the kernels below repeat the references' arithmetic operation for operation, in the
 same order, without fast-math; tested on random inputs in ``tests/test_peel_compiled.py``). They
@@ -14,11 +15,14 @@ are simulation, not product code: a lab replaces them by its Sigma.7 and its ATI
   ``_NoiseStream``; the kernel reads the rows, updates the bias random walk and quantises.
 - The phantom: fundus contact, friction, needle puncture and the membrane's state machine in one
   kernel call per tick, the state in one float64 array.
+- The robot: the true tip (linkage, forward kinematics, tool axes, shaft offset, structural
+  deflection ``R C R^T f``) read from the compiled drives' state in one call.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numba
 import numpy as np
@@ -26,7 +30,10 @@ from numpy.typing import NDArray
 
 from vitreo.control.teleop import HapticReading
 from vitreo.sensing.force import _NOISE_BLOCK, Mini40Sensor, Mini40Spec, WrenchSample
+from vitreo.sim import omsr_drives_kernel as drives_kernel
 from vitreo.sim.haptic import HapticDeviceConfig, ScriptedOperator, SimHapticDevice
+from vitreo.sim.omsr_drives import DriveParams
+from vitreo.sim.omsr_robot import OmsrRobot, PlantErrors
 from vitreo.sim.tissue import EyePhantom, MembraneState, TissueConfig, Vec3
 
 FloatArray = NDArray[np.float64]
@@ -227,6 +234,7 @@ def warm_up() -> float:
     mp = np.ones(9)
     mini40_sample(np.zeros(6), np.zeros((2, 3)), np.eye(3), mp, 0.0, 0.0, 0.0, 1.0)
     tissue_step(np.zeros(24), np.ones(31), np.zeros((1, 3)), 1e-3, 0.0, 0.0, 0.0, 0.0, 0)
+    true_tip(np.zeros((drives_kernel.N_STATE, 5)), np.ones(20), np.zeros(4))
     return time.perf_counter() - t0
 
 
@@ -508,3 +516,120 @@ class CompiledEyePhantom(EyePhantom):
         return tissue_step(
             self._S, self._P, self._W, dt, p[0], p[1], p[2], jaw_rad, _TOOL_CODE.get(tool, 2)
         )
+
+
+# ---------------------------------------------------------------------------------- robot tip
+# robot pose parameters kp (20,): l11, c, k, a, psi offset, exact form (1/0), rod zero, Phi zero,
+# tool length, shaft offset (2), tool compliance C (3 x 3, row-major)
+# external force fe (4,): force (3, robot frame, N), loaded (1/0)
+
+
+def _true_tip(S: FloatArray, kp: FloatArray, fe: FloatArray) -> tuple[float, float, float, bool]:
+    """:meth:`OmsrRobot.true_tip_xyz` for the drives' state ``S`` (its ``LOAD`` row): the true
+    tip (m, robot frame) with the compliance deflection, and False (NaNs) where the linkage
+    cannot close (the caller then raises the reference's error)."""
+    rod = S[2, 0] + kp[6]
+    s = rod + kp[0]
+    beta = (kp[1] - s * s) / kp[2]
+    if not -1.0 < beta < 1.0 or not math.isfinite(beta):
+        return math.nan, math.nan, math.nan, False
+    psi = kp[3] + math.pi - math.acos(beta) + kp[4]
+    phi = S[2, 1] + kp[7]
+    r = S[2, 2] + kp[8]
+    theta = S[2, 3]
+    cps, sps, cph, sph = math.cos(psi), math.sin(psi), math.cos(phi), math.sin(phi)
+    if kp[5] != 0.0:
+        x, y, z = -r * cps * cph, r * sph, -r * sps * cph
+    else:
+        x, y, z = -r * cps, r * sph, -r * sps * cph
+    # tool_axes(x, y, z, theta)
+    n = math.sqrt(x * x + y * y + z * z)
+    zx, zy, zz = -x / n, -y / n, -z / n
+    if abs(zy) < 0.9:
+        rx, ry, rz = 0.0, 1.0, 0.0
+    else:
+        rx, ry, rz = 1.0, 0.0, 0.0
+    d = rx * zx + ry * zy + rz * zz
+    ax, ay, az = rx - zx * d, ry - zy * d, rz - zz * d
+    m = math.sqrt(ax * ax + ay * ay + az * az)
+    ax, ay, az = ax / m, ay / m, az / m
+    bx, by, bz = zy * az - zz * ay, zz * ax - zx * az, zx * ay - zy * ax
+    c, sn = math.cos(theta), math.sin(theta)
+    xx, xy, xz = c * ax + sn * bx, c * ay + sn * by, c * az + sn * bz
+    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+    # _pose_from_load
+    n = math.sqrt(x * x + y * y + z * z)
+    zx, zy, zz = -x / n, -y / n, -z / n
+    ox, oy = kp[9], kp[10]
+    px = x + ox * xx + oy * yx
+    py = y + ox * xy + oy * yy
+    pz = z + ox * xz + oy * yz
+    if fe[3] != 0.0:
+        fx, fy, fz = fe[0], fe[1], fe[2]
+        g0 = xx * fx + xy * fy + xz * fz
+        g1 = yx * fx + yy * fy + yz * fz
+        g2 = zx * fx + zy * fy + zz * fz
+        h0 = kp[11] * g0 + kp[12] * g1 + kp[13] * g2
+        h1 = kp[14] * g0 + kp[15] * g1 + kp[16] * g2
+        h2 = kp[17] * g0 + kp[18] * g1 + kp[19] * g2
+        px += xx * h0 + yx * h1 + zx * h2
+        py += xy * h0 + yy * h1 + zy * h2
+        pz += xz * h0 + yz * h1 + zz * h2
+    return px, py, pz, True
+
+
+true_tip = _jit(_true_tip)
+"""The compiled :func:`_true_tip`."""
+
+
+class CompiledOmsrRobot(OmsrRobot):
+    """:class:`~vitreo.sim.omsr_robot.OmsrRobot` with :meth:`true_tip_xyz` compiled (the true
+    kinematics with its errors and the structural deflection); the same floats bit for bit.
+    Everything else (drives, history, poses) is the reference's."""
+
+    def __init__(
+        self,
+        errors: PlantErrors,
+        q0_actuated: Sequence[float],
+        drives: Sequence[DriveParams] | None = None,
+        dt: float = 1e-3,
+    ) -> None:
+        self._fe = np.zeros(4)
+        super().__init__(errors, q0_actuated, drives, dt)
+        kin, e = self.kinematics, self.errors
+        self._kp = np.array(
+            [
+                kin.l11,
+                kin._c,
+                kin._k,
+                kin.a,
+                kin.psi_offset,
+                1.0 if kin._exact else 0.0,
+                e.rod_zero_m,
+                e.phi_zero_rad,
+                e.tool_length_m,
+                *e.shaft_offset_m,
+                *np.asarray(self._C, dtype=np.float64).reshape(9).tolist(),
+            ]
+        )
+        if drives_kernel.LOAD != 2:  # pragma: no cover - the kernel reads row 2
+            raise RuntimeError("the drives' LOAD row moved")
+
+    def reset(self, q0_actuated: Sequence[float]) -> None:
+        super().reset(q0_actuated)
+        self._fe[:] = 0.0
+
+    def apply_external_force(self, f_robot_N: Sequence[float]) -> None:
+        super().apply_external_force(f_robot_N)
+        fe, f = self._fe, self._force
+        fe[0], fe[1], fe[2] = f
+        fe[3] = 1.0 if self._loaded else 0.0
+
+    def true_tip_xyz(self) -> tuple[float, ...]:
+        px, py, pz, ok = true_tip(self.drives._S, self._kp, self._fe)
+        if not ok:
+            return super().true_tip_xyz()  # raises the reference's KinematicsError
+        return (px, py, pz)
+
+    def true_jaw_rad(self) -> float:
+        return float(self.drives._S[drives_kernel.LOAD, 4])
