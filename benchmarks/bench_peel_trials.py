@@ -13,8 +13,9 @@ our tick that this floor takes.
 
 ``cpu_real_time_factor`` uses the process's CPU time of the single-process run (informative; the
 goal is on wall time); ``us_per_tick`` and the peer ratio are of the single-process run too. The
-plant's drives are compiled (numba): their one-time load (``jit_warm_up_s``) is done before the
-clocks start.
+simulated world is compiled (numba: the plant's drives, ``vitreo.sim.peel_compiled``'s handle,
+mini40, phantom and tip): the kernels' one-time load (``jit_warm_up_s``) is done before the clocks
+start (the pool's workers are forked after it).
 
 Run: ``vitreo bench --only peel_trials --json benchmarks/results/peel_trials.json``.
 """
@@ -31,7 +32,7 @@ from vitreo.control.omsr_position import OmsrPositionController, PositionLoopCon
 from vitreo.experiments.omsr_peel import default_workers, load_peel_config, run_trials
 from vitreo.kinematics.omsr import OmsrGeometry, OmsrKinematics
 from vitreo.kinematics.omsr_model import OmsrModel
-from vitreo.sim import omsr_drives_kernel
+from vitreo.sim import omsr_drives_kernel, peel_compiled
 from vitreo.sim.omsr_drives import default_drive_params
 from vitreo.sim.omsr_robot import OmsrRobot, PlantErrors
 
@@ -65,7 +66,8 @@ def _plant_only(setpoints: np.ndarray, forces: np.ndarray) -> float:
 
 def run(quick: bool) -> dict[str, Any]:
     trials = 1 if quick else 4
-    jit_s = omsr_drives_kernel.warm_up()  # one-time load of the compiled drives, not timed
+    # one-time load of the compiled drives and world pieces, not timed
+    jit_s = omsr_drives_kernel.warm_up() + peel_compiled.warm_up()
     cfg = load_peel_config()
     c0 = time.process_time()
     result = run_trials(trials, seed=0, config=cfg, workers=1)

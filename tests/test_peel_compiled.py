@@ -18,6 +18,7 @@ from vitreo.sim.peel_compiled import (
     CompiledHapticDevice,
     CompiledMini40Sensor,
     CompiledOmsrRobot,
+    ContactStep,
 )
 from vitreo.sim.tissue import EyePhantom, MembraneState, TissueConfig
 
@@ -206,3 +207,39 @@ def test_compiled_robot_tip_equals_the_reference_bit_for_bit():
         robot.drives._S[2, 0] = 1.0  # the LOAD row: an impossible push-rod elongation
         with pytest.raises(KinematicsError, match="linkage"):
             robot.true_tip_xyz()
+
+
+def test_fused_contact_step_equals_the_reference_sequence():
+    """tip -> tissue force with the true jaw -> force applied, against the reference objects."""
+    rng = np.random.default_rng(21)
+    drives = default_drive_params()
+    kin = OmsrKinematics(OmsrGeometry())
+    errors = PlantErrors.draw(OmsrGeometry(), MotionErrorModel(), drives, rng)
+    ph_ref = EyePhantom(None, np.random.default_rng(2))
+    # start just above the fundus under the flap site, then move through it in random steps
+    site = np.asarray(ph_ref.flap_site) - [0.0, 0.0, 1e-4]
+    q0 = [*kin.inverse_actuated(site).tolist(), 0.0, 0.3]
+    ref, fast = OmsrRobot(errors, q0, drives), CompiledOmsrRobot(errors, q0, drives)
+    ph_fast = CompiledEyePhantom(None, np.random.default_rng(2))
+    fused = ContactStep(fast, ph_fast)
+    p = site.copy()
+    forces = 0
+    for k in range(1500):
+        if k % 10 == 0:
+            p = p + rng.normal(0.0, 2e-5, 3) + [0.0, 0.0, 4e-6 if k < 700 else -4e-6]
+            jaw = 0.3 if (k // 100) % 3 == 0 else 0.0  # open, then close on the flap
+            sp = [*kin.inverse_actuated(p).tolist(), 0.0, jaw]
+        tool = "forceps" if k < 1200 else "needle"
+        ref.servo_jp(sp)
+        fast.servo_jp(sp)
+        ref.step()
+        fast.step()
+        tip = ref.true_tip_xyz()
+        f = ph_ref.step(1e-3, tip, ref.true_jaw_rad(), tool)
+        ref.apply_external_force(f)
+        assert fused.step(1e-3, tool) == (tip, f), k
+        assert (fast._force, fast._loaded) == (ref._force, ref._loaded)
+        assert ph_fast.membrane == ph_ref.membrane and ph_fast.tension_N == ph_ref.tension_N
+        forces += f != (0.0, 0.0, 0.0)
+    assert forces > 100  # the tissue pushed back
+    assert fast.true_tip_xyz() == ref.true_tip_xyz()  # the applied force deflects both alike

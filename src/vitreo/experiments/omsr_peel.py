@@ -65,6 +65,7 @@ from vitreo.sim.peel_compiled import (
     CompiledHapticDevice,
     CompiledMini40Sensor,
     CompiledOmsrRobot,
+    ContactStep,
 )
 from vitreo.sim.tissue import TissueConfig
 
@@ -193,9 +194,8 @@ def run_trial(config: PeelConfig, rng: np.random.Generator, compliance: bool = T
     ctrl_step, position_step = ctrl.step, position.step
     drives = robot.drives
     servo_jp, robot_step = drives.servo_jp, robot.step
-    phantom_step, apply_force, set_load = phantom.step, robot.apply_external_force, sensor.set_load
+    contact_step, set_load = ContactStep(robot, phantom).step, sensor.set_load
     feedback, command_force = teleop.feedback_force, device.command_force
-    true_tip, true_jaw = robot.true_tip_xyz, robot.true_jaw_rad
     rec_append, sqrt = rec.append, math.sqrt
     n_tools = len(tools)
     for k in range(1, n + 1):
@@ -213,10 +213,8 @@ def run_trial(config: PeelConfig, rng: np.random.Generator, compliance: bool = T
         sp = cmd.p_setpoint
         servo_jp(position_step(dt, sp, drives.measured_jp, None, (0.0, jaw)))
         robot_step()
-        p_tip = true_tip()
-        px, py, pz = p_tip
-        fx, fy, fz = phantom_step(dt, p_tip, true_jaw(), tool)
-        apply_force((fx, fy, fz))
+        # true tip, tissue force there, force applied to the robot (one compiled call)
+        (px, py, pz), (fx, fy, fz) = contact_step(dt, tool)
         set_load(fx, fy, fz)
         if fbg:
             sensor.set_tool_pose(robot.true_tool_state().T_robot_tool)

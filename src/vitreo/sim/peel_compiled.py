@@ -633,3 +633,63 @@ class CompiledOmsrRobot(OmsrRobot):
 
     def true_jaw_rad(self) -> float:
         return float(self.drives._S[drives_kernel.LOAD, 4])
+
+
+# ---------------------------------------------------------------------------------- fused contact
+def _contact(
+    D: FloatArray,
+    kp: FloatArray,
+    fe: FloatArray,
+    TS: FloatArray,
+    TP: FloatArray,
+    TW: FloatArray,
+    dt: float,
+    tool: int,
+) -> tuple[float, float, float, float, float, float, int]:
+    """The world's tick after the drives moved, in one call: the true tip (``true_tip``), the
+    tissue's force there with the true jaw opening (``tissue_step``), and that force applied to
+    the robot (``fe``, as ``apply_external_force``). Returns (tip (3), force (3), code): code 0
+    done, 1 the linkage cannot close, 2 a non-finite force (nothing applied; the caller raises
+    the reference's error)."""
+    px, py, pz, ok = true_tip(D, kp, fe)
+    if not ok:
+        return px, py, pz, 0.0, 0.0, 0.0, 1
+    fx, fy, fz = tissue_step(TS, TP, TW, dt, px, py, pz, D[2, 4], tool)
+    if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
+        return px, py, pz, fx, fy, fz, 2
+    fe[0], fe[1], fe[2] = fx, fy, fz
+    fe[3] = 1.0 if (fx != 0.0 or fy != 0.0 or fz != 0.0) else 0.0
+    return px, py, pz, fx, fy, fz, 0
+
+
+contact = _jit(_contact)
+"""The compiled :func:`_contact`."""
+
+
+class ContactStep:
+    """``step(dt, tool) -> (p_tip, f)``: the compiled equivalent of the reference sequence ::
+
+        p_tip = robot.true_tip_xyz()
+        f = phantom.step(dt, p_tip, robot.true_jaw_rad(), tool)
+        robot.apply_external_force(f)
+
+    for a :class:`CompiledOmsrRobot` and a :class:`CompiledEyePhantom` (the same floats, the
+    same states, the same errors; tested)."""
+
+    def __init__(self, robot: CompiledOmsrRobot, phantom: CompiledEyePhantom):
+        self.robot = robot
+        self.phantom = phantom
+
+    def step(self, dt: float, tool: str) -> tuple[tuple[float, float, float], Vec3]:
+        robot, ph = self.robot, self.phantom
+        px, py, pz, fx, fy, fz, code = contact(
+            robot.drives._S, robot._kp, robot._fe, ph._S, ph._P, ph._W, dt, _TOOL_CODE.get(tool, 2)
+        )
+        if code == 1:
+            robot.true_tip_xyz()  # raises the reference's KinematicsError
+        f = (fx, fy, fz)
+        if code == 2:
+            robot.apply_external_force(f)  # raises the reference's ValueError
+        robot._force = f
+        robot._loaded = fx != 0.0 or fy != 0.0 or fz != 0.0
+        return (px, py, pz), f
