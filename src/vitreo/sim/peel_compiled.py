@@ -48,9 +48,12 @@ H_X, H_V, H_F, H_T, H_I, H_J = 0, 3, 6, 9, 10, 11
 M_B, M_STAMP, M_ROW = 0, 3, 4
 
 
-def _advance_handle(st: FloatArray, X: FloatArray, hp: FloatArray, t_s: float) -> bool:
-    """:meth:`SimHapticDevice.advance_to` on the state ``st`` with the hand samples ``X`` (n, 3);
-    in place; True when at least one sub-step was taken."""
+def _advance_handle(
+    st: FloatArray, X: FloatArray, hp: FloatArray, t_s: float
+) -> tuple[bool, float, float, float, float, float, float]:
+    """:meth:`SimHapticDevice.advance_to` on the state ``st`` with the hand samples ``X`` (n, 3),
+    in place. Returns whether at least one sub-step was taken, and the handle's position (3, m)
+    and velocity (3, m/s) after it."""
     dt, m, k, b = hp[0], hp[1], hp[2], hp[3]
     x0, x1, x2 = st[0], st[1], st[2]
     v0, v1, v2 = st[3], st[4], st[5]
@@ -81,7 +84,7 @@ def _advance_handle(st: FloatArray, X: FloatArray, hp: FloatArray, t_s: float) -
         st[9] = ts
         st[10] = float(i)
         st[11] = float(j)
-    return stepped
+    return stepped, x0, x1, x2, v0, v1, v2
 
 
 def _mini40_sample(
@@ -145,6 +148,7 @@ class CompiledHapticDevice(SimHapticDevice):
         self._st = np.zeros(12)
         super().__init__(operator, config)
         c = self.config
+        self._max_force = c.max_force_N
         self._hp = np.array(
             [self.dt, c.handle_mass_kg, c.hand_stiffness_N_per_m, c.hand_damping_Ns_per_m]
         )
@@ -156,23 +160,37 @@ class CompiledHapticDevice(SimHapticDevice):
         st[0:3] = self._x  # hand sample 0; the last sample used (st[11]) is 0 as well
 
     def command_force(self, fx: float, fy: float, fz: float) -> None:
-        super().command_force(fx, fy, fz)
-        st, f = self._st, self._force
-        st[6], st[7], st[8] = f[0], f[1], f[2]
+        # the reference's clipping, written into the state array as well
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
+            fx = fy = fz = 0.0
+        m = math.sqrt(fx * fx + fy * fy + fz * fz)
+        lim = self._max_force
+        if m > lim:
+            k = lim / m
+            fx, fy, fz = fx * k, fy * k, fz * k
+        self._force = [fx, fy, fz]
+        st = self._st
+        st[6] = fx
+        st[7] = fy
+        st[8] = fz
+
+    def _after_steps(self) -> None:
+        st = self._st
+        j = int(st[11])
+        op = self.operator
+        self._g = op._g[j]
+        self._c = op._c[j]
+        self._i = int(st[10])
+        self.t_s = float(st[9])
 
     def advance_to(self, t_s: float) -> None:
-        if advance_handle(self._st, self._X, self._hp, t_s):
-            st = self._st
-            j = int(st[11])
-            op = self.operator
-            self._g = op._g[j]
-            self._c = op._c[j]
-            self._i = int(st[10])
-            self.t_s = float(st[9])
+        if advance_handle(self._st, self._X, self._hp, t_s)[0]:
+            self._after_steps()
 
     def read(self, t_s: float) -> HapticReading:
-        self.advance_to(t_s)
-        x0, x1, x2, v0, v1, v2 = self._st[:6].tolist()
+        stepped, x0, x1, x2, v0, v1, v2 = advance_handle(self._st, self._X, self._hp, t_s)
+        if stepped:
+            self._after_steps()
         return HapticReading(x0, x1, x2, v0, v1, v2, self._c, self._g, self.t_s)
 
 
