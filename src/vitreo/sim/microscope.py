@@ -579,6 +579,10 @@ class RenderedMicroscope:
             "max_error_px": float(e.max()) if len(e) else math.nan,
         }
 
+    def next_event_s(self) -> float:
+        """Polls before this time return None (nothing new is ready); a simulation may skip them."""
+        return self._next_frame / self.rate_hz + self.latency_s
+
     def poll(self, t_s: float) -> TipObservation | None:
         """Newest observation available by ``t_s`` (exposure + latency), None if nothing new."""
         if not math.isfinite(t_s):
@@ -587,8 +591,20 @@ class RenderedMicroscope:
         if newest < self._next_frame:
             return None
         obs: TipObservation | None = None
-        # frames skipped between polls are still tracked (a tracker needs every frame)
+        # frames between polls are still tracked (a tracker needs every frame of a motion); a
+        # frame that is not the newest and shows the tool exactly where the next one does (the
+        # robot at rest) is skipped: tracking it would change nothing that is reported
         for k in range(self._next_frame, newest + 1):
+            if k < newest and self._started and self._same_pose(k, k + 1):
+                continue
             obs = self._frame(k)
         self._next_frame = newest + 1
         return obs
+
+    def _same_pose(self, k0: int, k1: int) -> bool:
+        a = self.tool_state(k0 / self.rate_hz)
+        b = self.tool_state(k1 / self.rate_hz)
+        return bool(
+            np.array_equal(a.T_robot_tool, b.T_robot_tool)
+            and a.jaw_opening_rad == b.jaw_opening_rad
+        )
