@@ -513,7 +513,7 @@ class RenderedMicroscope:
         self._next_frame = 0
         self._started = False
         self.last_frame: RenderedFrame | None = None
-        #: Diagnostics against the ground truth (never fed back): frames, lost frames, restarts,
+        #: Diagnostics against the ground truth (never fed back): frames, lost frames
         #: and the tracked pixel's error on reported frames (px).
         self.frames = 0
         self.lost_frames = 0
