@@ -25,13 +25,13 @@ setpoints (the open-loop position control of issue 3's robot); see docs/complian
 
 from __future__ import annotations
 
+import gc
 import math
 import multiprocessing
 import multiprocessing.context
 import os
 import time
-from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -378,6 +378,14 @@ def _trial_job(job: tuple[PeelConfig, int, int, bool]) -> TrialRecord:
     return run_trial(cfg, trial_rng(seed, trial), compliance=compliance)
 
 
+def _indexed_trial_job(
+    item: tuple[int, tuple[PeelConfig, int, int, bool]],
+) -> tuple[int, TrialRecord]:
+    """``_trial_job`` tagged with the job's index (the pool returns jobs as they finish)."""
+    index, job = item
+    return index, _trial_job(job)
+
+
 def _pool_context() -> multiprocessing.context.BaseContext:
     """``fork`` where the platform has it (the workers inherit the loaded modules and the
     compiled kernels, so they start in milliseconds), else the platform's default."""
@@ -391,6 +399,27 @@ def default_workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
+def _pooled_records(
+    jobs: list[tuple[PeelConfig, int, int, bool]], workers: int
+) -> Iterator[tuple[int, TrialRecord]]:
+    """``(index, record)`` of every job, in the order the pool finishes them.
+
+    The jobs are handed out one at a time (``imap_unordered``, chunk size 1), so a worker that
+    finishes early takes the next job instead of waiting for its neighbour's result. Before the
+    fork the parent's objects are moved out of the garbage collector's reach (``gc.freeze``):
+    a forked worker's collections then do not walk, and write to, the inherited heap (fewer
+    copy-on-write page faults; the parent's collector is restored afterwards).
+    """
+    frozen_before = gc.get_freeze_count()
+    gc.freeze()
+    try:
+        with _pool_context().Pool(processes=min(workers, len(jobs))) as pool:
+            yield from pool.imap_unordered(_indexed_trial_job, enumerate(jobs), chunksize=1)
+    finally:
+        if frozen_before == 0:
+            gc.unfreeze()
+
+
 def run_trials(
     trials: int,
     seed: int,
@@ -400,35 +429,40 @@ def run_trials(
 ) -> PeelResult:
     """``trials`` seeded trials with compliance on, and the same with it off.
 
-    ``workers`` > 1 runs the arms in a process pool of that many workers. Every arm is seeded
-    by ``trial_rng(seed, trial)`` alone and the records come back in trial order, so the result
-    does not depend on ``workers`` (tested); only the wall time does. ``wall_s`` includes the
-    pool's start-up.
+    ``workers`` > 1 runs the arms in a process pool of that many workers, one arm per task as
+    the workers free up. Every arm is seeded by ``trial_rng(seed, trial)`` alone and the records
+    are put back in trial order, so the result does not depend on ``workers`` (tested); only the
+    wall time does. ``wall_s`` includes the pool's start-up and shut-down. ``progress(k)`` is
+    called once for each k = 1..trials, in order, when trials 1..k have both arms done.
     """
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     cfg = config if config is not None else load_peel_config()
-    on: list[TrialRecord] = []
-    off: list[TrialRecord] = []
     jobs = [(cfg, seed, i, arm) for i in range(trials) for arm in (True, False)]
+    done: list[TrialRecord | None] = [None] * len(jobs)
     t0 = time.perf_counter()
     if workers == 1:
-        records: Iterable[TrialRecord] = map(_trial_job, jobs)
-        pool = None
+        records: Iterable[tuple[int, TrialRecord]] = map(_indexed_trial_job, enumerate(jobs))
     else:
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=_pool_context())
-        records = pool.map(_trial_job, jobs)
-    try:
-        for k, rec in enumerate(records):
-            (on if k % 2 == 0 else off).append(rec)
-            if k % 2 == 1 and progress is not None:
-                progress(k // 2 + 1)
-    finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
+        records = _pooled_records(jobs, workers)
+    reported = 0
+    for index, rec in records:
+        done[index] = rec
+        while (
+            reported < trials
+            and done[2 * reported] is not None
+            and done[2 * reported + 1] is not None
+        ):
+            reported += 1
+            if progress is not None:
+                progress(reported)
     wall = time.perf_counter() - t0
+    on = [r for r in done[0::2] if r is not None]
+    off = [r for r in done[1::2] if r is not None]
+    if len(on) != trials or len(off) != trials:
+        raise RuntimeError(f"the pool returned {len(on)} + {len(off)} of {2 * trials} trial arms")
     simulated = float(sum(r.t_s[-1] for r in on) + sum(r.t_s[-1] for r in off))
     return PeelResult(summarise(on, cfg), summarise(off, cfg), on[0], off[0], simulated, wall)
 
