@@ -11,8 +11,12 @@ tool pose + applying the contact force), replaying the first trial's setpoints a
 ceiling any force loop on this plant can reach; ``ratio_rtf_ours_over_peer`` is also the share of
 our tick that this floor takes.
 
-``cpu_real_time_factor`` uses the process's CPU time of the single-process run (informative; the
-goal is on wall time); ``us_per_tick`` and the peer ratio are of the single-process run too. The
+``cpu_real_time_factor`` uses the process's CPU time of the single-process run and
+``pool_cpu_real_time_factor`` the workers' CPU time (``RUSAGE_CHILDREN``) of the pooled run;
+``pool_cpu_overhead`` is their ratio (the pool's extra CPU work per trial: fork, copy-on-write,
+pickled records), a figure a loaded machine does not distort much (informative; the goal is on wall
+time). Full mode runs ``TRIALS_FULL`` trials per arm (2 x 12 arms of 10.8 s, about 5 s of wall time
+pooled on two free cores) so that the pool's start-up is amortised; ``--quick`` runs one; ``us_per_tick`` and the peer ratio are of the single-process run too. The
 simulated world is compiled (numba: the plant's drives, ``vitreo.sim.peel_compiled``'s handle,
 mini40, phantom and tip): the kernels' one-time load (``jit_warm_up_s``) is done before the clocks
 start (the pool's workers are forked after it).
@@ -23,6 +27,7 @@ Run: ``vitreo bench --only peel_trials --json benchmarks/results/peel_trials.jso
 from __future__ import annotations
 
 import json
+import resource
 import time
 from typing import Any
 
@@ -38,6 +43,7 @@ from vitreo.sim.omsr_robot import OmsrRobot, PlantErrors
 
 NAME = "peel_trials"
 GOAL_REAL_TIME_FACTOR = 50.0
+TRIALS_FULL = 12
 
 
 def _plant_only(setpoints: np.ndarray, forces: np.ndarray) -> float:
@@ -65,7 +71,7 @@ def _plant_only(setpoints: np.ndarray, forces: np.ndarray) -> float:
 
 
 def run(quick: bool) -> dict[str, Any]:
-    trials = 1 if quick else 4
+    trials = 1 if quick else TRIALS_FULL
     # one-time load of the compiled drives and world pieces, not timed
     jit_s = omsr_drives_kernel.warm_up() + peel_compiled.warm_up()
     cfg = load_peel_config()
@@ -74,7 +80,10 @@ def run(quick: bool) -> dict[str, Any]:
     cpu = time.process_time() - c0
     single_rtf = result.simulated_s / result.wall_s
     workers = default_workers()
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     pooled = run_trials(trials, seed=0, config=cfg, workers=workers)
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    pool_cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     rtf = pooled.simulated_s / pooled.wall_s
     # as JSON text: a NaN statistic compares equal to itself there
     identical = json.dumps([pooled.compliance, pooled.no_compliance]) == json.dumps(
@@ -94,6 +103,8 @@ def run(quick: bool) -> dict[str, Any]:
         "single_process_real_time_factor": single_rtf,
         "cpu_real_time_factor": result.simulated_s / cpu,
         "pool_speed_up": rtf / single_rtf,
+        "pool_cpu_real_time_factor": pooled.simulated_s / pool_cpu if pool_cpu > 0 else None,
+        "pool_cpu_overhead": pool_cpu / cpu if workers > 1 and cpu > 0 else None,
         "results_identical": identical,
         "jit_warm_up_s": jit_s,
         "us_per_tick": result.wall_s / ticks * 1e6,
