@@ -25,13 +25,14 @@ setpoints (the open-loop position control of issue 3's robot); see docs/complian
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import math
 import multiprocessing
 import multiprocessing.context
 import os
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -399,25 +400,37 @@ def default_workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-def _pooled_records(
-    jobs: list[tuple[PeelConfig, int, int, bool]], workers: int
-) -> Iterator[tuple[int, TrialRecord]]:
-    """``(index, record)`` of every job, in the order the pool finishes them.
+@contextlib.contextmanager
+def _frozen_heap() -> Iterator[None]:
+    """Move the objects that exist now out of the garbage collector's reach while the trials run.
 
-    The jobs are handed out one at a time (``imap_unordered``, chunk size 1), so a worker that
-    finishes early takes the next job instead of waiting for its neighbour's result. Before the
-    fork the parent's objects are moved out of the garbage collector's reach (``gc.freeze``):
-    a forked worker's collections then do not walk, and write to, the inherited heap (fewer
-    copy-on-write page faults; the parent's collector is restored afterwards).
+    A trial keeps its per-tick records alive, so the collector's full collections come about
+    once every two arms, and each one walks the whole heap of loaded modules (about 150 000
+    objects, about 50 ms here: some 5 % of an arm). Frozen (``gc.freeze``), those objects are
+    skipped; a forked worker inherits the frozen heap, so its collections neither walk nor write
+    to the parent's pages (fewer copy-on-write faults). Only the collector's bookkeeping changes:
+    no object is freed earlier or later than a full collection would free it, and no result
+    changes. The heap is unfrozen on exit unless a caller had frozen it before.
     """
     frozen_before = gc.get_freeze_count()
     gc.freeze()
     try:
-        with _pool_context().Pool(processes=min(workers, len(jobs))) as pool:
-            yield from pool.imap_unordered(_indexed_trial_job, enumerate(jobs), chunksize=1)
+        yield
     finally:
         if frozen_before == 0:
             gc.unfreeze()
+
+
+def _pooled_records(
+    jobs: list[tuple[PeelConfig, int, int, bool]], workers: int
+) -> Generator[tuple[int, TrialRecord], None, None]:
+    """``(index, record)`` of every job, in the order the pool finishes them.
+
+    The jobs are handed out one at a time (``imap_unordered``, chunk size 1), so a worker that
+    finishes early takes the next job instead of waiting for its neighbour's result.
+    """
+    with _pool_context().Pool(processes=min(workers, len(jobs))) as pool:
+        yield from pool.imap_unordered(_indexed_trial_job, enumerate(jobs), chunksize=1)
 
 
 def run_trials(
@@ -444,20 +457,23 @@ def run_trials(
     done: list[TrialRecord | None] = [None] * len(jobs)
     t0 = time.perf_counter()
     if workers == 1:
-        records: Iterable[tuple[int, TrialRecord]] = map(_indexed_trial_job, enumerate(jobs))
+        records: Generator[tuple[int, TrialRecord], None, None] = (
+            _indexed_trial_job(item) for item in enumerate(jobs)
+        )
     else:
         records = _pooled_records(jobs, workers)
     reported = 0
-    for index, rec in records:
-        done[index] = rec
-        while (
-            reported < trials
-            and done[2 * reported] is not None
-            and done[2 * reported + 1] is not None
-        ):
-            reported += 1
-            if progress is not None:
-                progress(reported)
+    with _frozen_heap(), contextlib.closing(records) as results:
+        for index, rec in results:
+            done[index] = rec
+            while (
+                reported < trials
+                and done[2 * reported] is not None
+                and done[2 * reported + 1] is not None
+            ):
+                reported += 1
+                if progress is not None:
+                    progress(reported)
     wall = time.perf_counter() - t0
     on = [r for r in done[0::2] if r is not None]
     off = [r for r in done[1::2] if r is not None]
