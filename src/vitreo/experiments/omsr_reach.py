@@ -37,7 +37,7 @@ from vitreo.camera import PinholeCamera
 from vitreo.config import StrictModel
 from vitreo.control.omsr_measurement import DepthTipMeasurement
 from vitreo.control.omsr_position import Mode, OmsrPositionController, PositionLoopConfig
-from vitreo.devices.protocols import Microscope
+from vitreo.devices.protocols import Microscope, ToolState
 from vitreo.estimation.omsr_calibration import KinematicCalibration, identify_kinematic_errors
 from vitreo.estimation.registration import register_camera_to_robot
 from vitreo.kinematics.omsr import OmsrGeometry, OmsrKinematics
@@ -205,7 +205,21 @@ class _World:
         if self.vision == "rendered":
             from vitreo.sim.microscope import RenderedMicroscope
 
-            return RenderedMicroscope(self.camera, self.T_true, self.robot.tool_state, **kwargs)
+            robot, nominal = self.robot, self.nominal
+
+            def predicted_tool_state(t_s: float) -> ToolState:
+                """The pose the nominal kinematics give for the encoders (never the truth)."""
+                a = robot.measured_jp
+                q = [nominal.psi_from_rod(a[0]), a[1], a[2], a[3]]
+                return ToolState(nominal.tool_pose(q), float(a[4]))
+
+            return RenderedMicroscope(
+                self.camera,
+                self.T_true,
+                self.robot.tool_state,
+                predicted_tool_state=predicted_tool_state,
+                **kwargs,
+            )
         robot = self.robot
         return IdealMicroscope(
             self.camera, self.T_true, robot.tool_state, tip_position=robot.tip_at, **kwargs

@@ -333,6 +333,79 @@ class _TemplatePart:
         self.A = np.asarray(A, dtype=float).copy()
 
 
+def refine_tip_with_model(
+    frame: Frame,
+    uv_guess: FloatArray,
+    coverage: NDArray[np.float32],
+    origin: tuple[int, int],
+    model_tip_uv: FloatArray,
+    half_px: int = 32,
+    search_px: int = 4,
+    max_shift_px: float = 3.0,
+) -> FloatArray | None:
+    """Sub-pixel tip from the image, by matching the tool model drawn at a predicted pose.
+
+    ``coverage`` (h, w) is the forceps model's silhouette (0-1) drawn at the pose the kinematics
+    predict, with its window's full-frame ``origin`` and the model's tip pixel ``model_tip_uv``.
+    The model's appearance (the shaft's direction, foreshortening and size in the image) is
+    therefore that of the current pose, not of the first frame's; only its position is unknown.
+    The model is turned into the chromaticity :func:`chromaticity` would see, blending the
+    image's own background and tool colours (medians around ``uv_guess``) through the coverage,
+    matched by NCC in a window of +- ``search_px`` around ``uv_guess`` (a parabolic sub-pixel
+    peak), then refined by ECC (translation). The returned tip (2,) is where the model's tip
+    lands in the image; None when the model window does not fit, the match is poor (NCC < 0.8),
+    or the result is more than ``max_shift_px`` from ``uv_guess``.
+    """
+    _check_frame(frame)
+    uv_guess = np.asarray(uv_guess, dtype=float)
+    model_tip_uv = np.asarray(model_tip_uv, dtype=float)
+    if not (np.all(np.isfinite(uv_guess)) and np.all(np.isfinite(model_tip_uv))):
+        return None
+    size = 2 * half_px + 1
+    mx0, my0 = (round(v) - half_px for v in model_tip_uv)
+    cx0, cy0 = mx0 - origin[0], my0 - origin[1]
+    if cx0 < 0 or cy0 < 0 or cx0 + size > coverage.shape[1] or cy0 + size > coverage.shape[0]:
+        return None
+    a = np.ascontiguousarray(coverage[cy0 : cy0 + size, cx0 : cx0 + size], np.float32)
+    if not (a.max() > 0.5 and a.min() < 0.05):
+        return None  # the model shows no edge of the tool here
+    off = model_tip_uv - np.array([mx0, my0], dtype=float)  # the tip in the template
+    g = uv_guess - off  # template top-left at the guess
+    h, w = frame.shape[:2]
+    sx0, sy0 = int(np.floor(g[0])) - search_px, int(np.floor(g[1])) - search_px
+    sx1, sy1 = sx0 + size + 2 * search_px + 1, sy0 + size + 2 * search_px + 1
+    if sx0 < 0 or sy0 < 0 or sx1 > w or sy1 > h:
+        return None
+    win = frame[sy0:sy1, sx0:sx1].astype(np.float32)
+    # background and tool colours of the image, from the model placed at the guess
+    gx, gy = int(np.floor(g[0])) - sx0, int(np.floor(g[1])) - sy0
+    under = win[gy : gy + size, gx : gx + size]
+    bg, tool = under[a < 0.02], under[a > 0.98]
+    if len(bg) < 20 or len(tool) < 20:
+        return None
+    b_bg, r_bg = float(np.median(bg[:, 0])), float(np.median(bg[:, 2]))
+    b_t, r_t = float(np.median(tool[:, 0])), float(np.median(tool[:, 2]))
+    template = (255.0 * (b_bg + a * (b_t - b_bg)) / (r_bg + a * (r_t - r_bg) + 16.0)).astype(
+        np.float32
+    )
+    feat = chromaticity(win)
+    res = cv2.matchTemplate(feat, template, cv2.TM_CCOEFF_NORMED)
+    _, peak, _, (px, py) = cv2.minMaxLoc(res)
+    if not peak >= 0.8 or px in (0, res.shape[1] - 1) or py in (0, res.shape[0] - 1):
+        return None
+    dx, dy = _parabolic_peak(res, px, py)
+    warp = np.array([[1, 0, px + dx], [0, 1, py + dy]], np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-5)
+    try:
+        _, warp = cv2.findTransformECC(template, feat, warp, cv2.MOTION_TRANSLATION, criteria)
+    except cv2.error:
+        return None
+    tip = off + warp[:, 2].astype(float) + np.array([sx0, sy0], dtype=float)
+    if not np.all(np.isfinite(tip)) or float(np.hypot(*(tip - uv_guess))) > max_shift_px:
+        return None
+    return tip
+
+
 def _line_kernel(blur: FloatArray) -> NDArray[np.float32] | None:
     """Normalised line kernel of an image motion ``blur`` (px) during the exposure."""
     length = float(np.hypot(*blur))

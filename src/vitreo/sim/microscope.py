@@ -283,6 +283,43 @@ class MicroscopeRenderer:
         poly = np.round(np.clip(uv, -2.0e5, 2.0e5) * (1 << SHIFT_BITS)).astype(np.int32)
         cv2.polylines(seam, [poly], False, 255, 2, cv2.LINE_AA, SHIFT_BITS)
 
+    def tool_coverage(
+        self,
+        tool: ToolState,
+        roi: tuple[int, int, int, int],
+        motion_uv: FloatArray | None = None,
+    ) -> tuple[Float32Array, tuple[int, int], FloatArray]:
+        """The forceps model alone: coverage (0-1) of the window ``roi``, its origin, tip pixel.
+
+        Drawn exactly as :meth:`render` draws the tool's silhouette (anti-aliased hulls, defocus,
+        motion blur), without fundus, shading, noise or effects. This is the model a tracker
+        matches against the image (``tool`` is the pose the kinematics predict, not the truth).
+        """
+        cam = self.camera
+        x0, y0, w, h = (int(v) for v in roi)
+        x0, y0 = max(x0, 0), max(y0, 0)
+        w, h = min(w, cam.width - x0), min(h, cam.height - y0)
+        if w <= 0 or h <= 0:
+            raise ValueError(f"roi {roi} does not intersect the {cam.width}x{cam.height} image")
+        T = self.T_cam_tool(tool)
+        if T[2, 3] <= 1e-4:
+            raise ValueError(f"tool tip is behind the microscope (depth {T[2, 3]:.4g} m)")
+        tip_uv = cam.project(T[:3, 3])
+        alpha = np.zeros((h, w), np.uint8)
+        for cone in self._cones_cam(tool):
+            pts = _circle_points(cone)
+            if np.any(pts[:, 2] <= 1e-4):
+                continue
+            _fill_hull(alpha, cam.project(pts), (x0, y0))
+        a = alpha.astype(np.float32) / 255.0
+        sigma = self.defocus_sigma_px(float(T[2, 3]))
+        if sigma > 0.3:
+            a = self._gauss(a, sigma)
+        kernel = _motion_kernel(np.zeros(2) if motion_uv is None else np.asarray(motion_uv))
+        if kernel is not None:
+            a = cv2.filter2D(a, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        return a, (x0, y0), tip_uv
+
     def _light_cam(self) -> FloatArray:
         c = self.config
         return np.array(
@@ -466,6 +503,10 @@ class MicroscopeRenderer:
         return self.render(tool, effects, None)
 
 
+#: Half size (px) of the model template used to refine a tracked tip.
+_REFINE_HALF_PX = 32
+
+
 class RenderedMicroscope:
     """A :class:`~vitreo.devices.protocols.Microscope` that renders each frame and tracks the tip.
 
@@ -494,6 +535,7 @@ class RenderedMicroscope:
         tracker: TipTracker | None = None,
         config: RenderConfig | None = None,
         exposure_s: float | None = None,
+        predicted_tool_state: Callable[[float], ToolState] | None = None,
     ) -> None:
         if not rate_hz > 0 or not latency_s >= 0 or not pixel_noise_px >= 0:
             raise ValueError(
@@ -510,6 +552,14 @@ class RenderedMicroscope:
         self.pixel_noise_px = float(pixel_noise_px)
         self.exposure_s = 0.5 / rate_hz if exposure_s is None else float(exposure_s)
         self.tracker: TipTracker = tracker if tracker is not None else RoiTemplateTracker()
+        #: The tool pose the robot's kinematics predict at a time (nominal model, encoders; never
+        #: the truth). When given, each tracked pixel is refined by matching the forceps model
+        #: drawn at that pose (:func:`~vitreo.sensing.tracking.refine_tip_with_model`).
+        self.predicted_tool_state = predicted_tool_state
+        self._last_uv: FloatArray | None = None
+        self._last_k = 0
+        self.refined_frames = 0
+        self.last_refined = False
         self._next_frame = 0
         self._started = False
         self.last_frame: RenderedFrame | None = None
@@ -561,13 +611,43 @@ class RenderedMicroscope:
             obs = TipObservation(rendered.tip_uv.copy(), 1.0, True, t, cam)
         else:
             obs = self.tracker.track(frame)
-            obs = TipObservation(obs.uv, obs.confidence, obs.ok, t, cam)
+            uv = obs.uv
+            if obs.ok and self.predicted_tool_state is not None:
+                uv = self._refine(frame, obs.uv, t)
+            obs = TipObservation(uv, obs.confidence, obs.ok, t, cam)
+        self._last_uv = obs.uv.copy() if obs.ok else None
+        self._last_k = k
         self.frames += 1
         if obs.ok:
             self.errors_px.append(float(np.hypot(*(obs.uv - rendered.tip_uv))))
         else:
             self.lost_frames += 1
         return obs
+
+    def _refine(self, frame: NDArray[np.uint8], uv: FloatArray, t: float) -> FloatArray:
+        """The tracked pixel refined against the model at the predicted pose (else unchanged)."""
+        from vitreo.sensing.tracking import refine_tip_with_model
+
+        assert self.predicted_tool_state is not None
+        predicted = self.predicted_tool_state(t)
+        # the image motion during the exposure, from the tracked pixels (not the truth)
+        motion = np.zeros(2)
+        k = round(t * self.rate_hz)
+        if self._last_uv is not None and k > self._last_k:
+            motion = (uv - self._last_uv) / (k - self._last_k) * self.exposure_s * self.rate_hz
+        uv_model = self.renderer.tip_pixel(predicted)
+        half = _REFINE_HALF_PX + 16 + math.ceil(float(np.hypot(*motion)))
+        roi = (round(uv_model[0]) - half, round(uv_model[1]) - half, 2 * half + 1, 2 * half + 1)
+        try:
+            cov, origin, tip_model = self.renderer.tool_coverage(predicted, roi, motion)
+        except ValueError:
+            return uv
+        refined = refine_tip_with_model(frame, uv, cov, origin, tip_model, _REFINE_HALF_PX)
+        self.last_refined = refined is not None
+        if refined is None:
+            return uv
+        self.refined_frames += 1
+        return refined
 
     def stats(self) -> dict[str, float]:
         """Frames tracked, fraction lost, mean and max error (px) of the reported pixels."""

@@ -1,0 +1,110 @@
+"""The model refinement of a tracked tip (sensing.tracking.refine_tip_with_model) and its use in
+the rendered microscope: the tip pixel measured against the renderer's ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vitreo.devices.protocols import ToolState
+from vitreo.sensing.tracking import refine_tip_with_model
+from vitreo.sim.microscope import MicroscopeRenderer, RenderedMicroscope
+from vitreo.sim.tracking_sequences import benchmark_camera, tool_pose
+
+CAM = benchmark_camera(640, 480)
+
+
+def _pose(uv: tuple[float, float], depth_m: float, shaft: tuple[float, float, float], th: float):
+    p = CAM.backproject(np.array(uv), depth_m)
+    d = np.array(shaft) / np.linalg.norm(shaft)
+    return tool_pose(p, p + 12e-3 * d, th)
+
+
+def _full(renderer: MicroscopeRenderer, tool: ToolState) -> np.ndarray:
+    uv = renderer.tip_pixel(tool)
+    fr = renderer.render(tool, roi=(int(uv[0]) - 90, int(uv[1]) - 90, 180, 180))
+    frame = np.zeros((CAM.height, CAM.width, 3), np.uint8)
+    (ox, oy), (h, w) = fr.origin, fr.image.shape[:2]
+    frame[oy : oy + h, ox : ox + w] = fr.image
+    return frame
+
+
+def _model(renderer: MicroscopeRenderer, tool: ToolState):
+    uv = renderer.tip_pixel(tool)
+    return renderer.tool_coverage(tool, (round(uv[0]) - 48, round(uv[1]) - 48, 97, 97))
+
+
+POSES = [
+    ((300.0, 250.0), 10e-3, (0.75, -0.5, -0.43), 0.0),
+    ((340.5, 220.3), 8e-3, (-0.3, -0.8, -0.5), 0.7),
+    ((280.2, 260.7), 12.5e-3, (0.6, 0.6, -0.5), -1.2),
+]
+
+
+def test_model_refinement_finds_the_true_tip_from_an_offset_prediction() -> None:
+    renderer = MicroscopeRenderer(CAM, np.eye(4), np.random.default_rng(4))
+    for uv, depth, shaft, th in POSES:
+        T_true = _pose(uv, depth, shaft, th)
+        T_pred = T_true.copy()  # the kinematics' prediction: tool length off by 25 um,
+        T_pred[:3, 3] += 25e-6 * T_pred[:3, 2] + 6e-6 * T_pred[:3, 0]  # shaft off by 6 um
+        truth = ToolState(T_true, 0.0)
+        frame = _full(renderer, truth)
+        cov, origin, tip_model = _model(renderer, ToolState(T_pred, 0.0))
+        uv_true = renderer.tip_pixel(truth)
+        assert np.hypot(*(tip_model - uv_true)) > 3.0  # the model's own tip is far off
+        for guess_offset in ((0.0, 0.0), (1.2, -0.8)):
+            tip = refine_tip_with_model(frame, uv_true + guess_offset, cov, origin, tip_model)
+            assert tip is not None
+            assert np.hypot(*(tip - uv_true)) < 0.25, (uv, tip - uv_true)
+
+
+def test_model_refinement_declines_when_there_is_no_tool_or_no_room() -> None:
+    renderer = MicroscopeRenderer(CAM, np.eye(4), np.random.default_rng(4))
+    uv, depth, shaft, th = POSES[0]
+    tool = ToolState(_pose(uv, depth, shaft, th), 0.0)
+    cov, origin, tip_model = _model(renderer, tool)
+    frame = _full(renderer, tool)
+    elsewhere = _full(renderer, ToolState(_pose((120.0, 380.0), depth, shaft, th), 0.0))
+    # the image shows fundus, not the tool, around the guess
+    assert refine_tip_with_model(elsewhere, np.array(uv), cov, origin, tip_model) is None
+    # the model window does not hold the template around its tip
+    assert refine_tip_with_model(frame, np.array(uv), cov[:40], origin, tip_model) is None
+    # a guess next to the border: the search window does not fit in the frame
+    assert refine_tip_with_model(frame, np.array([3.0, 3.0]), cov, origin, tip_model) is None
+    assert refine_tip_with_model(frame, np.array([np.nan, 3.0]), cov, origin, tip_model) is None
+
+
+def test_rendered_microscope_with_prediction_is_unbiased_at_rest_after_a_turn() -> None:
+    """The shaft turns by ~16 deg in the image and the depth changes by 1.5 mm: the first frame's
+    template is then biased at rest; the model at the predicted pose is not."""
+    (uv_a, d_a, s_a, _) = POSES[0]
+    uv_b, d_b, s_b = (330.0, 230.0), 8.5e-3, (0.55, -0.65, -0.5)
+    A, B = _pose(uv_a, d_a, s_a, 0.0), _pose(uv_b, d_b, s_b, 0.0)
+
+    def T_at(t: float) -> np.ndarray:
+        s = float(np.clip(t / 0.6, 0.0, 1.0))
+        s = 0.5 - 0.5 * np.cos(np.pi * s)
+        p = (1 - s) * A[:3, 3] + s * B[:3, 3]
+        rcm = (1 - s) * (A[:3, 3] + 12e-3 * A[:3, 2]) + s * (B[:3, 3] + 12e-3 * B[:3, 2])
+        return tool_pose(p, rcm, 0.0)
+
+    def truth(t: float) -> ToolState:
+        return ToolState(T_at(t), 0.0)
+
+    def predicted(t: float) -> ToolState:
+        T = T_at(t)
+        T[:3, 3] += 20e-6 * T[:3, 2]
+        return ToolState(T, 0.0)
+
+    errors = {}
+    for name, pred in (("template", None), ("model", predicted)):
+        mic = RenderedMicroscope(
+            CAM, np.eye(4), truth, rng=np.random.default_rng(3), predicted_tool_state=pred
+        )
+        obs = mic.poll(0.9)
+        assert obs is not None and obs.ok
+        assert mic.last_frame is not None
+        errors[name] = float(np.hypot(*(obs.uv - mic.last_frame.tip_uv)))
+        if pred is not None:
+            assert mic.last_refined and mic.refined_frames > 30
+    assert errors["model"] < 0.2, errors
+    assert errors["template"] > 3 * errors["model"], errors  # what the refinement is for
