@@ -120,6 +120,8 @@ def main() -> None:
             v["track_stats"]["frames"],
             "refined",
             v["refined_frames"],
+            "reacquired",
+            v["track_stats"]["reacquired_frames"],
             "mean um",
             round(v["mean_rest_error_um"], 3),
         )

@@ -61,6 +61,23 @@ def test_identification_improves_the_axis_the_camera_cannot_see() -> None:
     assert np.abs(without.closed_loop.measured - without.closed_loop.desired).max() < 3e-6
 
 
+def test_rendered_vision_matches_ideal_vision_end_to_end() -> None:
+    """Issue 5 in the loop, small: registration and both loops fed by rendered, tracked frames.
+    Every point ends with tracked frames at rest, and the closed loop's true error is close to
+    the ideal microscope's (the 50-point figures are in docs/vision.md)."""
+    cfg = ReachConfig(points=4, registration_points=12)
+    ideal = run_reach(cfg, np.random.default_rng(0), "ideal").to_json()
+    rendered = run_reach(cfg, np.random.default_rng(0), "rendered").to_json()
+    for loop in ("open_loop", "closed_loop"):
+        assert rendered[loop]["faults"] == 0 and rendered[loop]["unsteady_points"] == 0
+        assert all(np.isfinite(v) for v in rendered[loop]["mean_abs_error_um"].values())
+    for ax in "xyz":
+        r = rendered["closed_loop"]["ground_truth_mean_abs_error_um"][ax]
+        i = ideal["closed_loop"]["ground_truth_mean_abs_error_um"][ax]
+        assert r < 3.0 and abs(r - i) < 1.5, (ax, r, i)
+        assert rendered["closed_loop"]["mean_abs_error_um"][ax] < 0.6
+
+
 def test_quiescent_shortcut_is_bit_identical(monkeypatch) -> None:
     cfg = ReachConfig(points=2, registration_points=8)
     fast = run_reach(cfg, np.random.default_rng(5))

@@ -70,6 +70,32 @@ def test_tool_state_looks_back_in_time() -> None:
     assert np.allclose(robot.tool_state(10.0).p_tip, tips[-1], atol=1e-15)
 
 
+def test_encoder_log_looks_back_in_time() -> None:
+    """``measured_jp_at`` returns the encoder readings of a past tick, also across a stretch
+    skipped at rest, and needs the log switched on."""
+    robot = OmsrRobot(
+        PlantErrors.none(OmsrGeometry(), default_drive_params()), home(), record_encoders=True
+    )
+    robot.servo_jp(home((1e-3, 0.0, 0.011)))
+    readings = []
+    for _ in range(400):
+        robot.step()
+        readings.append(robot.measured_jp)
+    assert robot.measured_jp_at(0.1) == readings[99]
+    assert readings[99] != readings[-1]  # the robot was moving then
+    assert robot.measured_jp_at(robot.t_s) == robot.measured_jp
+    while not robot.at_rest():
+        robot.step()
+    t_rest = robot.t_s
+    robot.advance_at_rest(50)
+    assert robot.measured_jp_at(t_rest + 0.02) == robot.measured_jp
+    assert robot.measured_jp_at(-1.0) == robot.measured_jp_at(robot.t_s - robot.HISTORY_S)
+    with pytest.raises(RuntimeError, match="record_encoders"):
+        OmsrRobot(PlantErrors.none(OmsrGeometry(), default_drive_params()), home()).measured_jp_at(
+            0.0
+        )
+
+
 class StillTool:
     def __init__(self, p: np.ndarray) -> None:
         self.T = np.eye(4)

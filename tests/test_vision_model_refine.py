@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vitreo.devices.protocols import ToolState
+from vitreo.devices.protocols import TipObservation, ToolState
 from vitreo.sensing.tracking import refine_tip_with_model
 from vitreo.sim.microscope import MicroscopeRenderer, RenderedMicroscope
 from vitreo.sim.tracking_sequences import benchmark_camera, tool_pose
@@ -108,3 +108,97 @@ def test_rendered_microscope_with_prediction_is_unbiased_at_rest_after_a_turn() 
             assert mic.last_refined and mic.refined_frames > 30
     assert errors["model"] < 0.2, errors
     assert errors["template"] > 3 * errors["model"], errors  # what the refinement is for
+
+
+class _AlwaysLost:
+    """A tracker that never finds the tip (what the template tracker does once its first-frame
+    references no longer fit); counts its restarts."""
+
+    def __init__(self) -> None:
+        self.resets = 0
+        self.last_loss_reason: str | None = None
+
+    def reset(self, frame: np.ndarray, uv_init: np.ndarray) -> None:
+        self.resets += 1
+
+    def track(self, frame: np.ndarray) -> TipObservation:
+        self.last_loss_reason = "tip"
+        return TipObservation.lost()
+
+
+def test_model_reacquires_a_lost_track_and_restarts_the_tracker() -> None:
+    uv, depth, shaft, th = POSES[0]
+    T_true = _pose(uv, depth, shaft, th)
+    T_pred = T_true.copy()
+    T_pred[:3, 3] += 20e-6 * T_pred[:3, 2]  # the kinematics' prediction, 20 um along the shaft
+    tracker = _AlwaysLost()
+    mic = RenderedMicroscope(
+        CAM,
+        np.eye(4),
+        lambda t: ToolState(T_true, 0.0),
+        rng=np.random.default_rng(3),
+        tracker=tracker,
+        predicted_tool_state=lambda t: ToolState(T_pred, 0.0),
+    )
+    obs = mic.poll(0.3)
+    assert obs is not None and obs.ok and mic.last_frame is not None
+    assert np.hypot(*(obs.uv - mic.last_frame.tip_uv)) < 0.3
+    # the tool is still: the tracker was restarted on the re-acquired pixel
+    assert mic.reacquired_frames >= 1 and tracker.resets == 1 + mic.tracker_restarts >= 2
+    assert mic.loss_reasons == {"tip": mic.reacquired_frames}
+    # without a prediction the same frames are lost
+    plain = RenderedMicroscope(
+        CAM,
+        np.eye(4),
+        lambda t: ToolState(T_true, 0.0),
+        rng=np.random.default_rng(3),
+        tracker=_AlwaysLost(),
+    )
+    obs = plain.poll(0.3)
+    assert obs is not None and not obs.ok and np.isnan(obs.uv).all()
+
+
+def test_model_reacquisition_never_reports_the_predicted_place_of_a_missing_tool() -> None:
+    """The tool jumps 100 px while the prediction stays (a slipping drive): the frames after the
+    jump are lost, not reported where the model says the tool should be."""
+    uv_a, depth, shaft, th = POSES[0]
+    A = _pose(uv_a, depth, shaft, th)
+    B = _pose((uv_a[0] + 100.0, uv_a[1]), depth, shaft, th)
+    mic = RenderedMicroscope(
+        CAM,
+        np.eye(4),
+        lambda t: ToolState(A if t < 0.2 else B, 0.0),
+        rng=np.random.default_rng(3),
+        tracker=_AlwaysLost(),
+        predicted_tool_state=lambda t: ToolState(A, 0.0),
+    )
+    before, after = [], []
+    for k in range(1, 30):
+        obs = mic.poll(k / 60.0)
+        assert obs is not None and mic.last_frame is not None
+        if obs.ok:
+            assert np.hypot(*(obs.uv - mic.last_frame.tip_uv)) < 0.3
+        (before if obs.stamp_s < 0.2 else after).append(obs.ok)
+    assert all(before) and len(after) > 10 and not any(after)
+
+
+def test_open_jaws_are_lost_with_the_model_too() -> None:
+    """Jaws opened by 25 deg: the tool-frame origin is an empty point between the jaw tips; the
+    model, opened by the encoders' gamma as well, shows no edge there: lost, not guessed."""
+    uv, depth, shaft, th = POSES[0]
+    T_true = _pose(uv, depth, shaft, th)
+
+    def gamma(t: float) -> float:
+        return float(np.deg2rad(25.0) * min(t / 0.3, 1.0))
+
+    mic = RenderedMicroscope(
+        CAM,
+        np.eye(4),
+        lambda t: ToolState(T_true, gamma(t)),
+        rng=np.random.default_rng(3),
+        predicted_tool_state=lambda t: ToolState(T_true, gamma(t)),
+    )
+    obs = mic.poll(0.6)
+    assert obs is not None and not obs.ok
+    assert mic.last_frame is not None
+    assert max(mic.errors_px) < 0.5  # what was reported while the jaws opened was right

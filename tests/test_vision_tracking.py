@@ -64,6 +64,24 @@ def test_full_occlusion_is_reported_lost_and_the_track_recovers() -> None:
     assert np.nanmax(run.errors_px[after]) < 1.0
 
 
+def test_the_tracker_says_why_a_frame_was_lost() -> None:
+    """Open jaws fail the context check; a frame without the tool fails the tip template and
+    then the search; a reported frame has no reason."""
+    frames = _frames("jaw_opening", 15)
+    tracker = RoiTemplateTracker()
+    tracker.reset(frames[0].image, frames[0].tip_uv)
+    reasons = []
+    for f in frames[1:]:
+        obs = tracker.track(f.image)
+        assert (tracker.last_loss_reason is None) == obs.ok
+        reasons.append(tracker.last_loss_reason)
+    assert {"context", "disagree"} & set(reasons)
+    empty = np.zeros_like(frames[0].image)
+    tracker.reset(frames[0].image, frames[0].tip_uv)
+    assert not tracker.track(empty).ok and tracker.last_loss_reason == "tip"
+    assert not tracker.track(empty).ok and tracker.last_loss_reason == "search"
+
+
 def test_tool_leaving_the_view_is_reported_lost() -> None:
     frames = _frames("leave_view", 24)
     run = track_sequence(frames, RoiTemplateTracker())

@@ -187,7 +187,11 @@ class _World:
         centre = np.array([np.mean(b) for b in cfg.workspace_m])
         q = self.nominal.inverse_actuated(centre)
         self.home = [float(q[0]), float(q[1]), float(q[2]), 0.0, 0.0]
-        self.robot = OmsrRobot(self.errors, self.home, drives, cfg.dt_s)
+        # with rendered vision the tool model is drawn at the encoders' pose at each frame's
+        # exposure time, so the robot keeps a timestamped encoder log
+        self.robot = OmsrRobot(
+            self.errors, self.home, drives, cfg.dt_s, record_encoders=vision == "rendered"
+        )
         self.mic_rng = np.random.default_rng(rng.integers(2**63))
         self.vision = vision
         self.skip_quiescent = True
@@ -208,8 +212,9 @@ class _World:
             robot, nominal = self.robot, self.nominal
 
             def predicted_tool_state(t_s: float) -> ToolState:
-                """The pose the nominal kinematics give for the encoders (never the truth)."""
-                a = robot.measured_jp
+                """The pose the nominal kinematics give for the encoders at ``t_s`` (never the
+                truth)."""
+                a = robot.measured_jp_at(t_s)
                 q = [nominal.psi_from_rod(a[0]), a[1], a[2], a[3]]
                 return ToolState(nominal.tool_pose(q), float(a[4]))
 

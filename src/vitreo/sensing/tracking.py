@@ -333,6 +333,14 @@ class _TemplatePart:
         self.A = np.asarray(A, dtype=float).copy()
 
 
+@dataclass(frozen=True)
+class ModelMatch:
+    """The tool model found in an image: the tip pixel ``uv`` (2,) and the match's NCC."""
+
+    uv: FloatArray
+    ncc: float
+
+
 def refine_tip_with_model(
     frame: Frame,
     uv_guess: FloatArray,
@@ -343,6 +351,24 @@ def refine_tip_with_model(
     search_px: int = 4,
     max_shift_px: float = 3.0,
 ) -> FloatArray | None:
+    """The tip pixel (2,) of :func:`match_tool_model` (same arguments), or None."""
+    found = match_tool_model(
+        frame, uv_guess, coverage, origin, model_tip_uv, half_px, search_px, max_shift_px
+    )
+    return None if found is None else found.uv
+
+
+def match_tool_model(
+    frame: Frame,
+    uv_guess: FloatArray,
+    coverage: NDArray[np.float32],
+    origin: tuple[int, int],
+    model_tip_uv: FloatArray,
+    half_px: int = 32,
+    search_px: int = 4,
+    max_shift_px: float = 3.0,
+    min_ncc: float = 0.8,
+) -> ModelMatch | None:
     """Sub-pixel tip from the image, by matching the tool model drawn at a predicted pose.
 
     ``coverage`` (h, w) is the forceps model's silhouette (0-1) drawn at the pose the kinematics
@@ -352,9 +378,9 @@ def refine_tip_with_model(
     The model is turned into the chromaticity :func:`chromaticity` would see, blending the
     image's own background and tool colours (medians around ``uv_guess``) through the coverage,
     matched by NCC in a window of +- ``search_px`` around ``uv_guess`` (a parabolic sub-pixel
-    peak), then refined by ECC (translation). The returned tip (2,) is where the model's tip
-    lands in the image; None when the model window does not fit, the match is poor (NCC < 0.8),
-    or the result is more than ``max_shift_px`` from ``uv_guess``.
+    peak), then refined by ECC (translation). The returned tip is where the model's tip lands in
+    the image, with the NCC of the peak; None when the model window does not fit, the match is
+    poor (NCC < ``min_ncc``), or the result is more than ``max_shift_px`` from ``uv_guess``.
     """
     _check_frame(frame)
     uv_guess = np.asarray(uv_guess, dtype=float)
@@ -391,7 +417,7 @@ def refine_tip_with_model(
     feat = chromaticity(win)
     res = cv2.matchTemplate(feat, template, cv2.TM_CCOEFF_NORMED)
     _, peak, _, (px, py) = cv2.minMaxLoc(res)
-    if not peak >= 0.8 or px in (0, res.shape[1] - 1) or py in (0, res.shape[0] - 1):
+    if not peak >= min_ncc or px in (0, res.shape[1] - 1) or py in (0, res.shape[0] - 1):
         return None
     dx, dy = _parabolic_peak(res, px, py)
     warp = np.array([[1, 0, px + dx], [0, 1, py + dy]], np.float32)
@@ -403,7 +429,7 @@ def refine_tip_with_model(
     tip = off + warp[:, 2].astype(float) + np.array([sx0, sy0], dtype=float)
     if not np.all(np.isfinite(tip)) or float(np.hypot(*(tip - uv_guess))) > max_shift_px:
         return None
-    return tip
+    return ModelMatch(tip, float(peak))
 
 
 def _line_kernel(blur: FloatArray) -> NDArray[np.float32] | None:
@@ -430,6 +456,11 @@ class RoiTemplateTracker:
         self._lost = True
         self._lost_frames = 0
         self._shape = (0, 0)
+        #: Why the last frame was reported lost (None when it was reported): ``"search"`` (lost,
+        #: and the re-detection found nothing), ``"tip"`` (the tip template does not match in its
+        #: window), ``"context"`` (the jaws around the tip do not match: opened, hidden) or
+        #: ``"disagree"`` (the two templates are more than ``agree_px`` apart).
+        self.last_loss_reason: str | None = None
 
     @property
     def is_lost(self) -> bool:
@@ -446,6 +477,7 @@ class RoiTemplateTracker:
         half = max(min(c.context_half_px, room), c.template_half_px)
         self._context = _TemplatePart(frame, uv, half, c)
         self._lost, self._lost_frames = False, 0
+        self.last_loss_reason = None
 
     def context_ncc(self, frame: Frame, uv: FloatArray, A: FloatArray | None = None) -> float:
         """NCC of the large context template (the jaws around the tip) placed at ``uv``.
@@ -480,29 +512,34 @@ class RoiTemplateTracker:
         if self._lost:
             self._lost_frames += 1
             if not self._tip.redetect(frame, self._lost_frames, c.reacquire_ncc):
-                return TipObservation.lost()
+                return self._report_lost("search")
             threshold = c.reacquire_ncc
         found = self._tip.match(frame, threshold)
         h, w = self._shape
         if found is None or not (0 <= found[0][0] <= w - 1 and 0 <= found[0][1] <= h - 1):
-            if not self._lost:
-                self._lost, self._lost_frames = True, 0
-            return TipObservation.lost()
+            return self._report_lost("tip")
         uv, ncc, A = found
         assert self._context is not None
         if self._lost:  # re-centre the context on the re-detected tip
             self._context.uv, self._context.velocity = uv.copy(), np.zeros(2)
         ctx = self._context.match(frame, c.context_ncc)
-        if ctx is None or float(np.hypot(*(ctx[0] - uv))) > c.agree_px:
-            # the jaws around the tip no longer look as in the reference (opened, hidden), or
-            # the two templates disagree: not a pixel to report
-            if not self._lost:
-                self._lost, self._lost_frames = True, 0
-            return TipObservation.lost()
+        # the jaws around the tip no longer look as in the reference (opened, hidden), or the two
+        # templates disagree: not a pixel to report
+        if ctx is None:
+            return self._report_lost("context")
+        if float(np.hypot(*(ctx[0] - uv))) > c.agree_px:
+            return self._report_lost("disagree")
         self._context.accept(ctx[0], ctx[2])
         self._tip.accept(uv, A)
         self._lost, self._lost_frames = False, 0
+        self.last_loss_reason = None
         return TipObservation(uv, float(np.clip(ncc, 0.0, 1.0)), True)
+
+    def _report_lost(self, reason: str) -> TipObservation:
+        if not self._lost:
+            self._lost, self._lost_frames = True, 0
+        self.last_loss_reason = reason
+        return TipObservation.lost()
 
 
 @dataclass(frozen=True)

@@ -505,6 +505,15 @@ class MicroscopeRenderer:
 
 #: Half size (px) of the model template used to refine a tracked tip.
 _REFINE_HALF_PX = 32
+#: Re-acquisition from the model: search radius (px) around the predicted tip, the NCC the model
+#: match needs, and the half size (px) of the window rendered for it (enough for the tracker's
+#: templates when it is restarted there).
+_REACQUIRE_SEARCH_PX = 24
+_REACQUIRE_NCC = 0.9
+_REACQUIRE_HALF_PX = 160
+#: The tracker is restarted on a re-acquired pixel only when the image motion during the exposure
+#: (px) is below this (its new reference must not be smeared).
+_RESTART_MAX_MOTION_PX = 0.5
 
 
 class RenderedMicroscope:
@@ -558,10 +567,20 @@ class RenderedMicroscope:
         self.predicted_tool_state = predicted_tool_state
         self._last_uv: FloatArray | None = None
         self._last_k = 0
+        #: Image tip minus the model's tip (px) at the last refined frame: the image offset of
+        #: the kinematics' prediction, which changes slowly over the workspace.
+        self._model_offset: FloatArray | None = None
+        self._prev_model: tuple[int, FloatArray] | None = None  # (frame, model tip pixel)
         self.refined_frames = 0
         self.last_refined = False
+        #: Frames the tracker reported lost that the model found (reported, tracker restarted
+        #: there when the tool was still), and the tracker's loss reasons (diagnostics).
+        self.reacquired_frames = 0
+        self.tracker_restarts = 0
+        self.loss_reasons: dict[str, int] = {}
         self._next_frame = 0
         self._started = False
+        self._prev_model = None
         self.last_frame: RenderedFrame | None = None
         #: Diagnostics against the ground truth (never fed back): frames, lost frames
         #: and the tracked pixel's error on reported frames (px).
@@ -577,11 +596,13 @@ class RenderedMicroscope:
         """Change the intrinsics (zoom); the track is restarted on the next frame."""
         self.renderer.camera = camera
         self._started = False
+        self._prev_model = None
 
     def reset(self) -> None:
         """Forget the track and the frame clock."""
         self._next_frame = 0
         self._started = False
+        self._prev_model = None
 
     def _frame(self, k: int) -> TipObservation:
         t = k / self.rate_hz
@@ -609,12 +630,26 @@ class RenderedMicroscope:
             self.tracker.reset(frame, rendered.tip_uv)
             self._started = True
             obs = TipObservation(rendered.tip_uv.copy(), 1.0, True, t, cam)
+            if self.predicted_tool_state is not None:
+                model_uv = self.renderer.tip_pixel(self.predicted_tool_state(t))
+                self._model_offset = rendered.tip_uv - model_uv
         else:
             obs = self.tracker.track(frame)
-            uv = obs.uv
-            if obs.ok and self.predicted_tool_state is not None:
-                uv = self._refine(frame, obs.uv, t)
-            obs = TipObservation(uv, obs.confidence, obs.ok, t, cam)
+            uv, ok, conf = obs.uv, obs.ok, obs.confidence
+            if not ok:
+                reason = str(getattr(self.tracker, "last_loss_reason", None) or "lost")
+                self.loss_reasons[reason] = self.loss_reasons.get(reason, 0) + 1
+            if self.predicted_tool_state is not None:
+                predicted = self.predicted_tool_state(t)
+                uv_model = self.renderer.tip_pixel(predicted)
+                if ok:
+                    uv = self._refine(frame, obs.uv, t, predicted, uv_model)
+                else:
+                    found = self._reacquire(tool, effects, k, predicted, uv_model)
+                    if found is not None:
+                        uv, ok, conf = found[0], True, found[1]
+                self._prev_model = (k, uv_model)
+            obs = TipObservation(uv, conf, ok, t, cam)
         self._last_uv = obs.uv.copy() if obs.ok else None
         self._last_k = k
         self.frames += 1
@@ -624,18 +659,22 @@ class RenderedMicroscope:
             self.lost_frames += 1
         return obs
 
-    def _refine(self, frame: NDArray[np.uint8], uv: FloatArray, t: float) -> FloatArray:
+    def _refine(
+        self,
+        frame: NDArray[np.uint8],
+        uv: FloatArray,
+        t: float,
+        predicted: ToolState,
+        uv_model: FloatArray,
+    ) -> FloatArray:
         """The tracked pixel refined against the model at the predicted pose (else unchanged)."""
         from vitreo.sensing.tracking import refine_tip_with_model
 
-        assert self.predicted_tool_state is not None
-        predicted = self.predicted_tool_state(t)
         # the image motion during the exposure, from the tracked pixels (not the truth)
         motion = np.zeros(2)
         k = round(t * self.rate_hz)
         if self._last_uv is not None and k > self._last_k:
             motion = (uv - self._last_uv) / (k - self._last_k) * self.exposure_s * self.rate_hz
-        uv_model = self.renderer.tip_pixel(predicted)
         half = _REFINE_HALF_PX + 16 + math.ceil(float(np.hypot(*motion)))
         roi = (round(uv_model[0]) - half, round(uv_model[1]) - half, 2 * half + 1, 2 * half + 1)
         try:
@@ -647,7 +686,79 @@ class RenderedMicroscope:
         if refined is None:
             return uv
         self.refined_frames += 1
+        self._model_offset = refined - uv_model
         return refined
+
+    def _reacquire(
+        self,
+        tool: ToolState,
+        effects: FrameEffects,
+        k: int,
+        predicted: ToolState,
+        uv_model: FloatArray,
+    ) -> tuple[FloatArray, float] | None:
+        """Find the tip of a frame the tracker lost, from the model at the predicted pose.
+
+        The guess is the model's tip pixel plus the last measured offset of the prediction; the
+        model, smeared by the predicted image motion (the model pixel's change since the previous
+        frame: a lost frame has no tracked motion), is matched within ``_REACQUIRE_SEARCH_PX`` of
+        it and must reach NCC ``_REACQUIRE_NCC`` (a hidden, opened or absent tool does not). The
+        frame ``k`` is rendered again over a larger window around the guess (same pose, effects
+        and noise: the pixels equal those of the full frame). When the predicted motion is below
+        ``_RESTART_MAX_MOTION_PX``, the tracker is restarted there, with references taken from the
+        current appearance. Returns (tip pixel, NCC) or None. ``tool`` and ``effects`` are what
+        the renderer draws (the scene), never used for the decision.
+        """
+        from vitreo.sensing.tracking import match_tool_model
+
+        self.last_refined = False
+        if self._model_offset is None:
+            return None
+        guess = uv_model + self._model_offset
+        if not np.all(np.isfinite(guess)):
+            return None
+        motion = np.zeros(2)
+        if self._prev_model is not None and k > self._prev_model[0]:
+            step = (uv_model - self._prev_model[1]) / (k - self._prev_model[0])
+            motion = step * self.exposure_s * self.rate_hz
+        half = _REFINE_HALF_PX + _REACQUIRE_SEARCH_PX + 16 + math.ceil(float(np.hypot(*motion)))
+        try:
+            cov, origin, tip_model = self.renderer.tool_coverage(
+                predicted,
+                (round(uv_model[0]) - half, round(uv_model[1]) - half, 2 * half + 1, 2 * half + 1),
+                motion,
+            )
+            big = _REACQUIRE_HALF_PX
+            cx, cy = round(guess[0]), round(guess[1])
+            rendered = self.renderer.render(tool, effects, (cx - big, cy - big, 2 * big, 2 * big))
+        except ValueError:
+            return None
+        cam = self.camera
+        frame = np.zeros((cam.height, cam.width, 3), np.uint8)
+        (ox, oy), (hh, ww) = rendered.origin, rendered.image.shape[:2]
+        frame[oy : oy + hh, ox : ox + ww] = rendered.image
+        found = match_tool_model(
+            frame,
+            guess,
+            cov,
+            origin,
+            tip_model,
+            _REFINE_HALF_PX,
+            search_px=_REACQUIRE_SEARCH_PX,
+            max_shift_px=_REACQUIRE_SEARCH_PX + 1.0,
+            min_ncc=_REACQUIRE_NCC,
+        )
+        if found is None:
+            return None
+        self.reacquired_frames += 1
+        self._model_offset = found.uv - uv_model
+        if float(np.hypot(*motion)) < _RESTART_MAX_MOTION_PX:
+            try:
+                self.tracker.reset(frame, found.uv)
+                self.tracker_restarts += 1
+            except ValueError:
+                pass  # too close to the border for the tracker's templates
+        return found.uv, float(np.clip(found.ncc, 0.0, 1.0))
 
     def stats(self) -> dict[str, float]:
         """Frames tracked, fraction lost, mean and max error (px) of the reported pixels."""
@@ -657,6 +768,9 @@ class RenderedMicroscope:
             "loss_rate": self.lost_frames / self.frames if self.frames else 0.0,
             "mean_error_px": float(e.mean()) if len(e) else math.nan,
             "max_error_px": float(e.max()) if len(e) else math.nan,
+            "refined_frames": float(self.refined_frames),
+            "reacquired_frames": float(self.reacquired_frames),
+            "tracker_restarts": float(self.tracker_restarts),
         }
 
     def next_event_s(self) -> float:

@@ -127,6 +127,8 @@ class OmsrRobot:
         q0_actuated: initial actuated position (5,) in m / rad (motor-side coordinates).
         drives: drive parameters (default :func:`default_drive_params`).
         dt: drive period (s), default 1 ms (the paper's 1 kHz joint communication).
+        record_encoders: keep the encoder readings of the last :attr:`HISTORY_S` seconds too, for
+            :meth:`measured_jp_at` (what a lab logs with timestamps to match camera frames).
     """
 
     HISTORY_S = 1.0
@@ -137,8 +139,11 @@ class OmsrRobot:
         q0_actuated: Sequence[float],
         drives: Sequence[DriveParams] | None = None,
         dt: float = 1e-3,
+        record_encoders: bool = False,
     ) -> None:
         params = list(drives) if drives is not None else default_drive_params()
+        self._record_encoders = record_encoders
+        self._enc_hist: list[tuple[float, ...]] | None = None
         self.errors = errors
         self.kinematics = OmsrKinematics(errors.geometry, "exact")
         self.drives = JointDrives(params, q0_actuated, backlash=errors.backlash, dt=dt)
@@ -158,6 +163,8 @@ class OmsrRobot:
         self._loaded = False
         load = self.drives.load_jp
         self._hist: list[tuple[float, ...]] = [tuple(load)] * self._n_hist
+        if self._record_encoders:
+            self._enc_hist = [tuple(self.drives.measured_jp)] * self._n_hist
 
     # ------------------------------------------------------------------ CRTK-style interface
     def servo_jp(self, setpoint: Sequence[float]) -> None:
@@ -196,9 +203,13 @@ class OmsrRobot:
             # at rest the drives' update is the identity and the load does not move: the
             # previous history entry (the same tuple) is reused
             self._hist[k % n] = self._hist[(k - 1) % n]
+            if self._enc_hist is not None:
+                self._enc_hist[k % n] = self._enc_hist[(k - 1) % n]
         else:
             drives.step()
             self._hist[k % n] = drives.load_tuple()
+            if self._enc_hist is not None:
+                self._enc_hist[k % n] = tuple(drives.measured_jp)
 
     def advance_at_rest(self, n: int) -> None:
         """Exactly ``n`` calls of :meth:`step` while every drive is at rest on an unchanged
@@ -206,10 +217,22 @@ class OmsrRobot:
         if not self.drives.at_rest():
             raise RuntimeError("advance_at_rest needs every drive at rest")
         load = self.drives.load_tuple()
+        enc = tuple(self.drives.measured_jp)
         for _ in range(n):
             self._k += 1
             self._hist[self._k % self._n_hist] = load
+            if self._enc_hist is not None:
+                self._enc_hist[self._k % self._n_hist] = enc
         self.t_s = self._k * self.dt
+
+    def measured_jp_at(self, t_s: float) -> list[float]:
+        """The encoder readings (5,) at a past time ``t_s`` (nearest drive tick; clamped to the
+        last :attr:`HISTORY_S` seconds and to now); needs ``record_encoders``."""
+        if self._enc_hist is None:
+            raise RuntimeError("measured_jp_at needs OmsrRobot(..., record_encoders=True)")
+        k = round(t_s / self.dt)
+        k = min(max(k, self._k - self._n_hist + 1, 0), self._k)
+        return list(self._enc_hist[k % self._n_hist])
 
     # ------------------------------------------------------------------ ground truth
     def true_joints(self, load: Sequence[float] | None = None) -> tuple[float, float, float, float]:
