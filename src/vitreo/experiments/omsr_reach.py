@@ -40,6 +40,7 @@ from vitreo.control.omsr_position import Mode, OmsrPositionController, PositionL
 from vitreo.devices.protocols import Microscope, ToolState
 from vitreo.estimation.omsr_calibration import KinematicCalibration, identify_kinematic_errors
 from vitreo.estimation.registration import register_camera_to_robot
+from vitreo.geometry.se3 import se3_exp
 from vitreo.kinematics.omsr import OmsrGeometry, OmsrKinematics
 from vitreo.kinematics.omsr_model import OmsrModel
 from vitreo.report import Section, Table
@@ -83,6 +84,19 @@ class ReachConfig(StrictModel):
     geometry: OmsrGeometry = OmsrGeometry()
     errors: MotionErrorModel = MotionErrorModel()
     loop: PositionLoopConfig = PositionLoopConfig()
+    model_registration_passes: int = Field(
+        2,
+        ge=1,
+        le=5,
+        description="rendered vision: registration passes over the same poses; each pass's "
+        "result is the camera pose the tool model is drawn through in the next",
+    )
+    mount_sigma: tuple[float, float] = Field(
+        (0.5, 0.5),
+        description="rendered vision: how well the microscope's pose is known before the "
+        "registration (deg, mm per axis, 1 sigma; the mount's drawing tolerance). The tool model "
+        "is drawn through that pose during the registration, through the registration after it.",
+    )
     zoom_at_point: int | None = Field(None, description="closed-loop point index of a zoom change")
     zoom_factor: float = Field(1.3, gt=0.0)
 
@@ -193,6 +207,13 @@ class _World:
             self.errors, self.home, drives, cfg.dt_s, record_encoders=vision == "rendered"
         )
         self.mic_rng = np.random.default_rng(rng.integers(2**63))
+        # the camera pose the tool model is drawn through: the mount's drawing until the
+        # registration; drawn from a spawned generator so that the experiment's own draws are
+        # the same with either microscope
+        rot_deg, tr_mm = cfg.mount_sigma
+        mount = rng.spawn(1)[0]
+        xi = np.r_[mount.normal(0.0, tr_mm * 1e-3, 3), mount.normal(0.0, np.deg2rad(rot_deg), 3)]
+        self.T_model: FloatArray = se3_exp(xi) @ self.T_true
         self.vision = vision
         self.skip_quiescent = True
         self.microscope = self._make_microscope()
@@ -223,12 +244,20 @@ class _World:
                 self.T_true,
                 self.robot.tool_state,
                 predicted_tool_state=predicted_tool_state,
+                model_T_cam_robot=self.T_model,
                 **kwargs,
             )
         robot = self.robot
         return IdealMicroscope(
             self.camera, self.T_true, robot.tool_state, tip_position=robot.tip_at, **kwargs
         )
+
+    def set_model_camera_pose(self, T: FloatArray) -> None:
+        """The camera pose the tool model is drawn through, from now on (rendered vision)."""
+        self.T_model = T
+        setter = getattr(self.microscope, "set_model_camera_pose", None)
+        if setter is not None:
+            setter(T)
 
     def restart(self) -> None:
         """Same robot, back at home, time 0; a fresh microscope clock."""
@@ -440,22 +469,34 @@ def run_reach(
         ),
     )
     ctrl.reset(world.robot.measured_jp)
-    uv_list, q_list, p_list = [], [], []
-    for i, (p, th) in enumerate(zip(reg_p, reg_theta, strict=True)):
-        outcome = world.run_point(ctrl, p, float(th), cfg.registration_frames)
-        if progress:
-            progress("registration", i + 1, len(reg_p))
-        if outcome.uv is None:  # the tracker lost the tip there: the pose is left out
-            continue
-        jp = outcome.joints
-        uv_list.append(outcome.uv)
-        q_list.append(jp)
-        p_list.append(nominal_model.tip(jp[0], jp[1], jp[2], jp[3]))
-    if len(uv_list) < 6:
-        raise RuntimeError(
-            f"registration: the microscope saw the tip at only {len(uv_list)} of "
-            f"{len(reg_p)} poses (need 6)"
-        )
+    # with rendered vision the registration runs twice over the same poses: the tool model that
+    # refines the tracked pixels is drawn through the mount's drawing in the first pass, which
+    # is too rough for it (0.5 mm off is 3 deg of view at 10 mm), and through the first pass's
+    # registration in the second
+    passes = cfg.model_registration_passes if vision == "rendered" else 1
+    for pass_ in range(passes):
+        uv_list, q_list, p_list = [], [], []
+        stage = "registration" if passes == 1 else f"registration {pass_ + 1}/{passes}"
+        for i, (p, th) in enumerate(zip(reg_p, reg_theta, strict=True)):
+            outcome = world.run_point(ctrl, p, float(th), cfg.registration_frames)
+            if progress:
+                progress(stage, i + 1, len(reg_p))
+            if outcome.uv is None:  # the tracker lost the tip there: the pose is left out
+                continue
+            jp = outcome.joints
+            uv_list.append(outcome.uv)
+            q_list.append(jp)
+            p_list.append(nominal_model.tip(jp[0], jp[1], jp[2], jp[3]))
+        if len(uv_list) < 6:
+            raise RuntimeError(
+                f"registration: the microscope saw the tip at only {len(uv_list)} of "
+                f"{len(reg_p)} poses (need 6)"
+            )
+        if pass_ < passes - 1:
+            first = register_camera_to_robot(
+                np.array(p_list), np.array(uv_list), world.camera, pixel_noise_px=cfg.pixel_noise_px
+            )
+            world.set_model_camera_pose(first.T_cam_robot)
     uv_reg = np.array(uv_list)
     q_reg = np.array(q_list)
     p_reg = np.array(p_list)
@@ -481,6 +522,7 @@ def run_reach(
     targets = _sample_box(cfg.workspace_m, cfg.points, rng)
 
     def run_loop(vision_on: bool, model: OmsrModel, T: FloatArray, stage: str) -> LoopRun:
+        world.T_model = T  # the tool model is drawn through the registration from now on
         world.restart()
         ctrl = _loop_controller(world, model, T, vision_on, cfg)
         meas = DepthTipMeasurement(T)

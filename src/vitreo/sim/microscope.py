@@ -247,16 +247,19 @@ class MicroscopeRenderer:
 
     # -- geometry ----------------------------------------------------------------------------
 
-    def T_cam_tool(self, tool: ToolState) -> FloatArray:
-        """(4, 4) pose of the tool frame in the camera frame."""
-        return self.T_cam_robot @ np.asarray(tool.T_robot_tool, dtype=float)
+    def T_cam_tool(self, tool: ToolState, T_cam_robot: FloatArray | None = None) -> FloatArray:
+        """(4, 4) pose of the tool frame in the camera frame (through ``T_cam_robot`` when
+        given, else the renderer's own, true pose)."""
+        T = self.T_cam_robot if T_cam_robot is None else T_cam_robot
+        return T @ np.asarray(tool.T_robot_tool, dtype=float)
 
-    def tip_pixel(self, tool: ToolState) -> FloatArray:
-        """(2,) ground-truth tip pixel: the projection of the tool-frame origin."""
-        return self.camera.project(self.T_cam_tool(tool)[:3, 3])
+    def tip_pixel(self, tool: ToolState, T_cam_robot: FloatArray | None = None) -> FloatArray:
+        """(2,) tip pixel: the projection of the tool-frame origin (the ground truth when
+        ``T_cam_robot`` is None)."""
+        return self.camera.project(self.T_cam_tool(tool, T_cam_robot)[:3, 3])
 
-    def _cones_cam(self, tool: ToolState) -> list[Cone]:
-        T = self.T_cam_tool(tool)
+    def _cones_cam(self, tool: ToolState, T_cam_robot: FloatArray | None = None) -> list[Cone]:
+        T = self.T_cam_tool(tool, T_cam_robot)
         R, t = T[:3, :3], T[:3, 3]
         z_tip = t[2]
         # shorten the shaft so it stays well in front of the camera (and of the light pipe)
@@ -288,12 +291,14 @@ class MicroscopeRenderer:
         tool: ToolState,
         roi: tuple[int, int, int, int],
         motion_uv: FloatArray | None = None,
+        T_cam_robot: FloatArray | None = None,
     ) -> tuple[Float32Array, tuple[int, int], FloatArray]:
         """The forceps model alone: coverage (0-1) of the window ``roi``, its origin, tip pixel.
 
         Drawn exactly as :meth:`render` draws the tool's silhouette (anti-aliased hulls, defocus,
         motion blur), without fundus, shading, noise or effects. This is the model a tracker
-        matches against the image (``tool`` is the pose the kinematics predict, not the truth).
+        matches against the image (``tool`` is the pose the kinematics predict, not the truth;
+        ``T_cam_robot`` the registration's estimate of the camera pose, default the true one).
         """
         cam = self.camera
         x0, y0, w, h = (int(v) for v in roi)
@@ -301,12 +306,12 @@ class MicroscopeRenderer:
         w, h = min(w, cam.width - x0), min(h, cam.height - y0)
         if w <= 0 or h <= 0:
             raise ValueError(f"roi {roi} does not intersect the {cam.width}x{cam.height} image")
-        T = self.T_cam_tool(tool)
+        T = self.T_cam_tool(tool, T_cam_robot)
         if T[2, 3] <= 1e-4:
             raise ValueError(f"tool tip is behind the microscope (depth {T[2, 3]:.4g} m)")
         tip_uv = cam.project(T[:3, 3])
         alpha = np.zeros((h, w), np.uint8)
-        for cone in self._cones_cam(tool):
+        for cone in self._cones_cam(tool, T_cam_robot):
             pts = _circle_points(cone)
             if np.any(pts[:, 2] <= 1e-4):
                 continue
@@ -529,6 +534,13 @@ class RenderedMicroscope:
     later frame is tracked. When the tracker offers ``roi_request()``, only that window of the
     frame is rendered (the rest of the frame is black), so a 4000 x 4000 microscope costs only a
     small window per frame.
+
+    With ``predicted_tool_state(t) -> ToolState`` (the pose the robot's encoders and nominal
+    kinematics give at exposure time ``t``), each tracked pixel is refined by matching the
+    forceps model drawn at that pose, and a frame the tracker loses is searched for the model
+    near its predicted pixel (re-acquisition; the tracker is restarted there when the tool is
+    still). The model is drawn through ``model_T_cam_robot``, the lab's estimate of the camera
+    pose (:meth:`set_model_camera_pose`; default the true pose).
     """
 
     def __init__(
@@ -545,6 +557,7 @@ class RenderedMicroscope:
         config: RenderConfig | None = None,
         exposure_s: float | None = None,
         predicted_tool_state: Callable[[float], ToolState] | None = None,
+        model_T_cam_robot: FloatArray | None = None,
     ) -> None:
         if not rate_hz > 0 or not latency_s >= 0 or not pixel_noise_px >= 0:
             raise ValueError(
@@ -571,6 +584,10 @@ class RenderedMicroscope:
         #: the kinematics' prediction, which changes slowly over the workspace.
         self._model_offset: FloatArray | None = None
         self._prev_model: tuple[int, FloatArray] | None = None  # (frame, model tip pixel)
+        self._last_predicted: ToolState | None = None
+        self._model_T: FloatArray | None = None
+        if model_T_cam_robot is not None:
+            self.set_model_camera_pose(model_T_cam_robot)
         self.refined_frames = 0
         self.last_refined = False
         #: Frames the tracker reported lost that the model found (reported, tracker restarted
@@ -591,6 +608,24 @@ class RenderedMicroscope:
     @property
     def camera(self) -> PinholeCamera:
         return self.renderer.camera
+
+    def set_model_camera_pose(self, T_cam_robot: FloatArray | None) -> None:
+        """The camera pose (4, 4) the tool model is drawn through: the lab's estimate (the
+        mount's drawing before registration, the registration after it). None: the true pose."""
+        T: FloatArray | None = None
+        if T_cam_robot is not None:
+            T = np.asarray(T_cam_robot, dtype=float).copy()
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise ValueError(
+                    f"model_T_cam_robot must be a finite (4, 4) transform, got {T.shape}"
+                )
+        last = self._last_predicted
+        if last is not None and self._model_offset is not None:
+            # keep the image pixel the offset points at: only the model's own pixel moves
+            image_uv = self.renderer.tip_pixel(last, self._model_T) + self._model_offset
+            self._model_offset = image_uv - self.renderer.tip_pixel(last, T)
+        self._prev_model = None
+        self._model_T = T
 
     def set_camera(self, camera: PinholeCamera) -> None:
         """Change the intrinsics (zoom); the track is restarted on the next frame."""
@@ -631,7 +666,8 @@ class RenderedMicroscope:
             self._started = True
             obs = TipObservation(rendered.tip_uv.copy(), 1.0, True, t, cam)
             if self.predicted_tool_state is not None:
-                model_uv = self.renderer.tip_pixel(self.predicted_tool_state(t))
+                self._last_predicted = self.predicted_tool_state(t)
+                model_uv = self.renderer.tip_pixel(self._last_predicted, self._model_T)
                 self._model_offset = rendered.tip_uv - model_uv
         else:
             obs = self.tracker.track(frame)
@@ -641,7 +677,7 @@ class RenderedMicroscope:
                 self.loss_reasons[reason] = self.loss_reasons.get(reason, 0) + 1
             if self.predicted_tool_state is not None:
                 predicted = self.predicted_tool_state(t)
-                uv_model = self.renderer.tip_pixel(predicted)
+                uv_model = self.renderer.tip_pixel(predicted, self._model_T)
                 if ok:
                     uv = self._refine(frame, obs.uv, t, predicted, uv_model)
                 else:
@@ -649,6 +685,7 @@ class RenderedMicroscope:
                     if found is not None:
                         uv, ok, conf = found[0], True, found[1]
                 self._prev_model = (k, uv_model)
+                self._last_predicted = predicted
             obs = TipObservation(uv, conf, ok, t, cam)
         self._last_uv = obs.uv.copy() if obs.ok else None
         self._last_k = k
@@ -678,7 +715,9 @@ class RenderedMicroscope:
         half = _REFINE_HALF_PX + 16 + math.ceil(float(np.hypot(*motion)))
         roi = (round(uv_model[0]) - half, round(uv_model[1]) - half, 2 * half + 1, 2 * half + 1)
         try:
-            cov, origin, tip_model = self.renderer.tool_coverage(predicted, roi, motion)
+            cov, origin, tip_model = self.renderer.tool_coverage(
+                predicted, roi, motion, self._model_T
+            )
         except ValueError:
             return uv
         refined = refine_tip_with_model(frame, uv, cov, origin, tip_model, _REFINE_HALF_PX)
@@ -727,6 +766,7 @@ class RenderedMicroscope:
                 predicted,
                 (round(uv_model[0]) - half, round(uv_model[1]) - half, 2 * half + 1, 2 * half + 1),
                 motion,
+                self._model_T,
             )
             big = _REACQUIRE_HALF_PX
             cx, cy = round(guess[0]), round(guess[1])
