@@ -4,6 +4,7 @@ the rendered microscope: the tip pixel measured against the renderer's ground tr
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from vitreo.devices.protocols import TipObservation, ToolState
 from vitreo.sensing.tracking import refine_tip_with_model
@@ -202,3 +203,36 @@ def test_open_jaws_are_lost_with_the_model_too() -> None:
     assert obs is not None and not obs.ok
     assert mic.last_frame is not None
     assert max(mic.errors_px) < 0.5  # what was reported while the jaws opened was right
+
+
+def test_changing_the_model_camera_pose_keeps_the_reacquisition_on_the_tool() -> None:
+    """The registration replaces the mount's drawing (here 0.3 mm and 0.5 deg apart): the model
+    pixel jumps by ~100 px, the image offset is carried over, and frames are still re-acquired
+    on the tool."""
+    from vitreo.geometry.se3 import se3_exp
+
+    uv, depth, shaft, th = POSES[1]
+    T_true = _pose(uv, depth, shaft, th)
+    drawing = se3_exp(np.r_[0.3e-3, -0.2e-3, 0.1e-3, 0.0, np.deg2rad(0.5), 0.0])
+    mic = RenderedMicroscope(
+        CAM,
+        np.eye(4),
+        lambda t: ToolState(T_true, 0.0),
+        rng=np.random.default_rng(5),
+        tracker=_AlwaysLost(),
+        predicted_tool_state=lambda t: ToolState(T_true, 0.0),
+        model_T_cam_robot=drawing,
+    )
+    assert mic.poll(0.1) is not None
+    before = mic.reacquired_frames
+    shift = mic.renderer.tip_pixel(ToolState(T_true, 0.0), drawing) - mic.renderer.tip_pixel(
+        ToolState(T_true, 0.0)
+    )
+    assert np.hypot(*shift) > 50.0
+    mic.set_model_camera_pose(np.eye(4))  # the registration's estimate (here exact)
+    obs = mic.poll(0.3)
+    assert obs is not None and obs.ok and mic.last_frame is not None
+    assert mic.reacquired_frames > before
+    assert np.hypot(*(obs.uv - mic.last_frame.tip_uv)) < 0.3
+    with pytest.raises(ValueError, match="finite"):
+        mic.set_model_camera_pose(np.full((4, 4), np.nan))
