@@ -236,3 +236,46 @@ def test_changing_the_model_camera_pose_keeps_the_reacquisition_on_the_tool() ->
     assert np.hypot(*(obs.uv - mic.last_frame.tip_uv)) < 0.3
     with pytest.raises(ValueError, match="finite"):
         mic.set_model_camera_pose(np.full((4, 4), np.nan))
+
+
+class _Biased:
+    """A tracker that keeps reporting its start pixel 6 px off (what the first-frame template
+    can do after a large change of view)."""
+
+    def __init__(self) -> None:
+        self.uv = np.zeros(2)
+        self.last_loss_reason: str | None = None
+
+    def reset(self, frame: np.ndarray, uv_init: np.ndarray) -> None:
+        self.uv = np.asarray(uv_init, dtype=float).copy()
+
+    def track(self, frame: np.ndarray) -> TipObservation:
+        return TipObservation(self.uv + np.array([6.0, 0.0]), 0.95, True)
+
+
+def test_a_tracker_pixel_the_model_does_not_confirm_is_not_reported() -> None:
+    uv, depth, shaft, th = POSES[2]
+    T_true = _pose(uv, depth, shaft, th)
+    still = ToolState(T_true, 0.0)
+    with_model = RenderedMicroscope(
+        CAM,
+        np.eye(4),
+        lambda t: still,
+        rng=np.random.default_rng(6),
+        tracker=_Biased(),
+        predicted_tool_state=lambda t: still,
+    )
+    for k in range(1, 12):
+        obs = with_model.poll(k / 60.0)
+        assert obs is not None and with_model.last_frame is not None
+        # found by the model (within 0.3 px) or lost: never the tracker's 6 px
+        assert not obs.ok or np.hypot(*(obs.uv - with_model.last_frame.tip_uv)) < 0.3
+    assert with_model.loss_reasons.get("unconfirmed", 0) >= 5
+    assert with_model.reacquired_frames >= 5
+    # without the model the biased pixel is all there is
+    plain = RenderedMicroscope(
+        CAM, np.eye(4), lambda t: still, rng=np.random.default_rng(6), tracker=_Biased()
+    )
+    obs = plain.poll(0.1)
+    assert obs is not None and obs.ok and plain.last_frame is not None
+    assert np.hypot(*(obs.uv - plain.last_frame.tip_uv)) > 5.0

@@ -678,12 +678,22 @@ class RenderedMicroscope:
             if self.predicted_tool_state is not None:
                 predicted = self.predicted_tool_state(t)
                 uv_model = self.renderer.tip_pixel(predicted, self._model_T)
-                if ok:
-                    uv = self._refine(frame, obs.uv, t, predicted, uv_model)
+                refined = self._refine(frame, uv, t, predicted, uv_model) if ok else None
+                if refined is not None:
+                    uv = refined
                 else:
+                    # the tracker lost the tip, or reports a pixel the model does not confirm
+                    # (its first-frame references can be biased by several pixels after a large
+                    # change of view): only a pixel the model finds is reported
+                    if ok:
+                        self.loss_reasons["unconfirmed"] = (
+                            self.loss_reasons.get("unconfirmed", 0) + 1
+                        )
                     found = self._reacquire(tool, effects, k, predicted, uv_model)
                     if found is not None:
                         uv, ok, conf = found[0], True, found[1]
+                    else:
+                        uv, ok, conf = np.full(2, np.nan), False, 0.0
                 self._prev_model = (k, uv_model)
                 self._last_predicted = predicted
             obs = TipObservation(uv, conf, ok, t, cam)
@@ -703,8 +713,9 @@ class RenderedMicroscope:
         t: float,
         predicted: ToolState,
         uv_model: FloatArray,
-    ) -> FloatArray:
-        """The tracked pixel refined against the model at the predicted pose (else unchanged)."""
+    ) -> FloatArray | None:
+        """The tracked pixel refined against the model at the predicted pose; None when the
+        model does not confirm it (no match within 3 px)."""
         from vitreo.sensing.tracking import refine_tip_with_model
 
         # the image motion during the exposure, from the tracked pixels (not the truth)
@@ -719,11 +730,12 @@ class RenderedMicroscope:
                 predicted, roi, motion, self._model_T
             )
         except ValueError:
-            return uv
+            self.last_refined = False
+            return None
         refined = refine_tip_with_model(frame, uv, cov, origin, tip_model, _REFINE_HALF_PX)
         self.last_refined = refined is not None
         if refined is None:
-            return uv
+            return None
         self.refined_frames += 1
         self._model_offset = refined - uv_model
         return refined
