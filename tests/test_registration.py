@@ -47,6 +47,7 @@ def test_epnp_matches_opencv_epnp_on_noise_free_data(name: str, seed: int) -> No
     T_ours = solve_epnp(p, uv, cam)
     ok, rvec, tvec = cv2.solvePnP(p, uv, cam.K, None, flags=cv2.SOLVEPNP_EPNP)
     assert ok
+    assert ok
     R_cv = cv2.Rodrigues(rvec)[0]
     # both recover the truth, and agree with each other
     rot, tr = _pose_error(T_ours, T)
@@ -412,3 +413,41 @@ def test_robust_loss_with_point_refinement() -> None:
     assert err_after[good].mean() < 0.9 * err_before[good].mean()
     assert np.linalg.norm(r.refined_p_robot[bad] - p_kin[bad], axis=1).max() < 5 * 10e-6
     assert _pose_error(r.T_cam_robot, T)[0] < np.radians(0.1)
+
+
+def _nearly_affine_problem() -> tuple[np.ndarray, np.ndarray, PinholeCamera]:
+    """Trial 227 of the benchmark's random problems: 7 points spanning 4 % of a 0.27 m working
+    distance, 0.5 px noise (the case where EPnP + LM used to end in the reversed basin)."""
+    cam = PinholeCamera.from_intrinsics(2000.0, 2100.0, 960.0, 540.0, 1920, 1080)
+    g = np.random.default_rng(7)
+    for i in range(228):
+        rng = np.random.default_rng([7, i])
+        R = cv2.Rodrigues(g.uniform(-3.0, 3.0, 3))[0]
+        depth, extent, n = g.uniform(0.005, 0.5), g.uniform(0.02, 0.5), int(g.integers(6, 41))
+        p_cam = rng.uniform(-0.5, 0.5, size=(n, 3)) * extent * depth
+        p_cam[:, 2] += depth
+        t = rng.uniform(-0.01, 0.01, 3)
+        p = (p_cam - t) @ R
+        uv = cam.project(p_cam) + 0.5 * rng.standard_normal((n, 2))
+    return p, uv, cam
+
+
+def test_a_depth_reversed_local_minimum_is_escaped() -> None:
+    p, uv, cam = _nearly_affine_problem()
+    assert len(p) == 7
+    # EPnP + LM alone ends in the reversed basin
+    T_local, _, _ = reg._lm_pose(solve_epnp(p, uv, cam), p, uv, cam, "l2", 1.0, 50, 1e-8)
+    rms_local = float(np.sqrt(np.mean(np.sum(reg._residuals(T_local, p, uv, cam.K) ** 2, 1))))
+    assert rms_local > 5.0
+    out = register_camera_to_robot(p, uv, cam)
+    assert out.rms_px < 1.0
+    # the same minimum as OpenCV's EPnP + LM (an independent solver)
+    ok, rvec, tvec = cv2.solvePnP(p, uv, cam.K, None, flags=cv2.SOLVEPNP_EPNP)
+    assert ok
+    rvec, tvec = cv2.solvePnPRefineLM(p, uv, cam.K, None, rvec, tvec)
+    R_cv = cv2.Rodrigues(rvec)[0]
+    # (a weakly determined problem: both stop within ~1e-7 m of each other along the depth)
+    assert rotation_distance(out.R, R_cv) < 1e-5
+    assert np.allclose(out.t, tvec.ravel(), atol=1e-6)
+    cost_cv = float(np.sum((cam.project(p @ R_cv.T + tvec.ravel()) - uv) ** 2))
+    assert float(np.sum(out.residuals_px**2)) <= cost_cv * (1 + 1e-6)

@@ -39,7 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from vitreo.camera import PinholeCamera
 from vitreo.estimation.epnp import solve_epnp, solve_epnp_batch
-from vitreo.geometry.se3 import hat3, se3_exp
+from vitreo.geometry.se3 import hat3, se3_exp, so3_exp
 
 FloatArray = NDArray[np.float64]
 LossName = Literal["l2", "huber", "cauchy"]
@@ -53,6 +53,12 @@ DEGENERATE_EXTENT_RATIO = 1e-3
 #: A direction of the scaled Jacobian whose singular value is below this fraction of the
 #: largest is reported as weakly observable.
 WEAK_DIRECTION_RATIO = 0.1
+
+#: A least-squares pose whose RMS residual exceeds this many times the pixel noise (and 1 px) is
+#: also refined from its depth-reversed twins (see :func:`_depth_reversed_starts`); one of them
+#: replaces it only if its cost is below this fraction of the first one's.
+FLIP_RMS_FACTOR = 3.0
+FLIP_COST_FRACTION = 0.5
 
 _AXIS = ("x", "y", "z")
 
@@ -262,6 +268,30 @@ def robust_cost(norms_px: FloatArray, loss: str, scale_px: float) -> float:
 # -- initialisation ----------------------------------------------------------------------------
 
 
+def _depth_reversed_starts(T: FloatArray, p: FloatArray) -> list[FloatArray]:
+    """The pose ``T`` turned by 180 deg about the two axes perpendicular to the viewing ray of
+    the points' centroid, through the centroid (2 x (4, 4)).
+
+    A small point cloud far from the camera is seen almost affinely: its relief can then be read
+    either way round (the Necker reversal), and EPnP + LM can settle in the reversed basin (a
+    local minimum with a large residual). These two poses start LM in the other basin.
+    """
+    c = T[:3, :3] @ p.mean(axis=0) + T[:3, 3]
+    ray = c / np.linalg.norm(c)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(ray[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    a1 = np.cross(ray, helper)
+    a1 /= np.linalg.norm(a1)
+    a2 = np.cross(ray, a1)
+    starts = []
+    for axis in (a1, a2):
+        Rf = so3_exp(np.pi * axis)
+        Ts = np.eye(4)
+        Ts[:3, :3] = Rf @ T[:3, :3]
+        Ts[:3, 3] = Rf @ (T[:3, 3] - c) + c
+        starts.append(Ts)
+    return starts
+
+
 #: Relative cost change at which the robust (IRLS) stage stops when a least-squares polish on
 #: the inliers follows: it only has to tell inliers from outliers.
 ROBUST_STAGE_TOLERANCE = 1e-4
@@ -314,6 +344,37 @@ def _consensus_init(
 
 
 # -- LM ----------------------------------------------------------------------------------------
+
+
+def _escape_depth_reversal(
+    T: FloatArray,
+    p: FloatArray,
+    q: FloatArray,
+    camera: PinholeCamera,
+    pixel_noise_px: float,
+    max_iterations: int,
+    tolerance: float,
+) -> tuple[FloatArray, int]:
+    """``T`` or, when its least-squares residual is far above the noise and a depth-reversed
+    start (:func:`_depth_reversed_starts`) reaches a much lower cost, that pose; and the extra
+    LM iterations spent."""
+    cost = float((_residuals(T, p, q, camera.K) ** 2).sum())
+    rms = math.sqrt(cost / len(p))
+    if rms <= max(FLIP_RMS_FACTOR * pixel_noise_px, 1.0):
+        return T, 0
+    spent = 0
+    best, best_cost = T, cost
+    for start in _depth_reversed_starts(T, p):
+        if np.any((p @ start[:3, :3].T + start[:3, 3])[:, 2] <= 0):
+            continue
+        cand, its, _ = _lm_pose(start, p, q, camera, "l2", 1.0, max_iterations, tolerance)
+        spent += its
+        c = float((_residuals(cand, p, q, camera.K) ** 2).sum())
+        if c < best_cost:
+            best, best_cost = cand, c
+    if best_cost < FLIP_COST_FRACTION * cost:
+        return best, spent
+    return T, spent
 
 
 def _lm_pose(
@@ -617,6 +678,11 @@ def register_camera_to_robot(
         T, iterations, converged = _lm_pose(
             T0, p, q, camera, loss, loss_scale_px, max_iterations, tol_first
         )
+        if loss == "l2":
+            T, more = _escape_depth_reversal(
+                T, p, q, camera, pixel_noise_px, max_iterations, tolerance
+            )
+            iterations += more
         if polish:
             keep = np.linalg.norm(_residuals(T, p, q, camera.K), axis=1) <= threshold
             if keep.sum() >= MIN_POINTS:
