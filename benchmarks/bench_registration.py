@@ -22,10 +22,8 @@ from __future__ import annotations
 
 from typing import Any
 
-import cv2
 import numpy as np
 
-from vitreo.camera import PinholeCamera
 from vitreo.estimation.registration import register_camera_to_robot
 from vitreo.experiments import registration as experiment
 from vitreo.experiments.registration import FIGURE_KEYS, RegistrationConfig
@@ -51,18 +49,9 @@ def _random_pose_costs(trials: int) -> dict[str, float]:
     Random rotation, working distance 5-500 mm, a point cloud of 2-50 % of it, 6-40 points,
     0.5 px noise, a 1920 x 1080 camera. A cost counts as equal within 1e-6 relative.
     """
-    cam = PinholeCamera.from_intrinsics(2000.0, 2100.0, 960.0, 540.0, 1920, 1080)
-    g = np.random.default_rng(7)
+    cam = experiment.RANDOM_PROBLEM_CAMERA
     not_worse = lower = 0
-    for i in range(trials):
-        rng = np.random.default_rng([7, i])
-        R = cv2.Rodrigues(g.uniform(-3.0, 3.0, 3))[0]
-        depth, extent, n = g.uniform(0.005, 0.5), g.uniform(0.02, 0.5), int(g.integers(6, 41))
-        p_cam = rng.uniform(-0.5, 0.5, size=(n, 3)) * extent * depth
-        p_cam[:, 2] += depth
-        t = rng.uniform(-0.01, 0.01, 3)
-        p = (p_cam - t) @ R
-        uv = cam.project(p_cam) + 0.5 * rng.standard_normal((n, 2))
+    for p, uv in experiment.random_problems(trials):
         ours = float((register_camera_to_robot(p, uv, cam).residuals_px ** 2).sum())
         T_cv = experiment.opencv_epnp_lm(p, uv, cam)
         theirs = float((experiment.reprojection_residuals_px(cam, T_cv, p, uv) ** 2).sum())

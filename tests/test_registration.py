@@ -415,25 +415,13 @@ def test_robust_loss_with_point_refinement() -> None:
     assert _pose_error(r.T_cam_robot, T)[0] < np.radians(0.1)
 
 
-def _nearly_affine_problem() -> tuple[np.ndarray, np.ndarray, PinholeCamera]:
+def test_a_depth_reversed_local_minimum_is_escaped() -> None:
     """Trial 227 of the benchmark's random problems: 7 points spanning 4 % of a 0.27 m working
     distance, 0.5 px noise (the case where EPnP + LM used to end in the reversed basin)."""
-    cam = PinholeCamera.from_intrinsics(2000.0, 2100.0, 960.0, 540.0, 1920, 1080)
-    g = np.random.default_rng(7)
-    for i in range(228):
-        rng = np.random.default_rng([7, i])
-        R = cv2.Rodrigues(g.uniform(-3.0, 3.0, 3))[0]
-        depth, extent, n = g.uniform(0.005, 0.5), g.uniform(0.02, 0.5), int(g.integers(6, 41))
-        p_cam = rng.uniform(-0.5, 0.5, size=(n, 3)) * extent * depth
-        p_cam[:, 2] += depth
-        t = rng.uniform(-0.01, 0.01, 3)
-        p = (p_cam - t) @ R
-        uv = cam.project(p_cam) + 0.5 * rng.standard_normal((n, 2))
-    return p, uv, cam
+    from vitreo.experiments.registration import RANDOM_PROBLEM_CAMERA, random_problems
 
-
-def test_a_depth_reversed_local_minimum_is_escaped() -> None:
-    p, uv, cam = _nearly_affine_problem()
+    *_, (p, uv) = random_problems(228)
+    cam = RANDOM_PROBLEM_CAMERA
     assert len(p) == 7
     # EPnP + LM alone ends in the reversed basin
     T_local, _, _ = reg._lm_pose(solve_epnp(p, uv, cam), p, uv, cam, "l2", 1.0, 50, 1e-8)

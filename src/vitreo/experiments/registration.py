@@ -20,7 +20,7 @@ that are not gross outliers (px), and the solve time (ms, best of ``timing_repea
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
@@ -221,6 +221,28 @@ def opencv_ransac_lm(
     idx = inliers.ravel()
     rvec, tvec = cv2.solvePnPRefineLM(p[idx], uv[idx], camera.K, None, rvec, tvec)
     return _cv_pose(rvec, tvec)
+
+
+#: The camera of the random problems (:func:`random_problems`).
+RANDOM_PROBLEM_CAMERA = PinholeCamera.from_intrinsics(2000.0, 2100.0, 960.0, 540.0, 1920, 1080)
+
+
+def random_problems(trials: int) -> Iterator[tuple[FloatArray, FloatArray]]:
+    """The benchmark's random PnP problems, in order: ``(p (N, 3) m, uv (N, 2) px)`` for
+    :data:`RANDOM_PROBLEM_CAMERA`. Random rotation, working distance 5-500 mm, a point cloud of
+    2-50 % of it, 6-40 points, 0.5 px noise; trial ``i`` is the same for any ``trials > i``."""
+    cam = RANDOM_PROBLEM_CAMERA
+    g = np.random.default_rng(7)
+    for i in range(trials):
+        rng = np.random.default_rng([7, i])
+        R = cv2.Rodrigues(g.uniform(-3.0, 3.0, 3))[0]
+        depth, extent, n = g.uniform(0.005, 0.5), g.uniform(0.02, 0.5), int(g.integers(6, 41))
+        p_cam = rng.uniform(-0.5, 0.5, size=(n, 3)) * extent * depth
+        p_cam[:, 2] += depth
+        t = rng.uniform(-0.01, 0.01, 3)
+        p = (p_cam - t) @ R
+        uv = cam.project(p_cam) + 0.5 * rng.standard_normal((n, 2))
+        yield p, uv
 
 
 def run(config: RegistrationConfig, rng: np.random.Generator) -> Result:
