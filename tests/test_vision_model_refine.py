@@ -1,4 +1,4 @@
-"""The model refinement of a tracked tip (sensing.tracking.refine_tip_with_model) and its use in
+"""The model refinement of a tracked tip (sensing.tracking.match_tool_model) and its use in
 the rendered microscope: the tip pixel measured against the renderer's ground truth."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from vitreo.devices.protocols import TipObservation, ToolState
-from vitreo.sensing.tracking import refine_tip_with_model
+from vitreo.sensing.tracking import match_tool_model
 from vitreo.sim.microscope import MicroscopeRenderer, RenderedMicroscope
 from vitreo.sim.tracking_sequences import benchmark_camera, tool_pose
 
@@ -53,8 +53,9 @@ def test_model_refinement_finds_the_true_tip_from_an_offset_prediction() -> None
         uv_true = renderer.tip_pixel(truth)
         assert np.hypot(*(tip_model - uv_true)) > 3.0  # the model's own tip is far off
         for guess_offset in ((0.0, 0.0), (1.2, -0.8)):
-            tip = refine_tip_with_model(frame, uv_true + guess_offset, cov, origin, tip_model)
-            assert tip is not None
+            found = match_tool_model(frame, uv_true + guess_offset, cov, origin, tip_model)
+            assert found is not None and found.ncc > 0.8
+            tip = found.uv
             assert np.hypot(*(tip - uv_true)) < 0.25, (uv, tip - uv_true)
 
 
@@ -66,12 +67,12 @@ def test_model_refinement_declines_when_there_is_no_tool_or_no_room() -> None:
     frame = _full(renderer, tool)
     elsewhere = _full(renderer, ToolState(_pose((120.0, 380.0), depth, shaft, th), 0.0))
     # the image shows fundus, not the tool, around the guess
-    assert refine_tip_with_model(elsewhere, np.array(uv), cov, origin, tip_model) is None
+    assert match_tool_model(elsewhere, np.array(uv), cov, origin, tip_model) is None
     # the model window does not hold the template around its tip
-    assert refine_tip_with_model(frame, np.array(uv), cov[:40], origin, tip_model) is None
+    assert match_tool_model(frame, np.array(uv), cov[:40], origin, tip_model) is None
     # a guess next to the border: the search window does not fit in the frame
-    assert refine_tip_with_model(frame, np.array([3.0, 3.0]), cov, origin, tip_model) is None
-    assert refine_tip_with_model(frame, np.array([np.nan, 3.0]), cov, origin, tip_model) is None
+    assert match_tool_model(frame, np.array([3.0, 3.0]), cov, origin, tip_model) is None
+    assert match_tool_model(frame, np.array([np.nan, 3.0]), cov, origin, tip_model) is None
 
 
 def test_rendered_microscope_with_prediction_is_unbiased_at_rest_after_a_turn() -> None:

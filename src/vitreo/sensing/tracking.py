@@ -341,23 +341,6 @@ class ModelMatch:
     ncc: float
 
 
-def refine_tip_with_model(
-    frame: Frame,
-    uv_guess: FloatArray,
-    coverage: NDArray[np.float32],
-    origin: tuple[int, int],
-    model_tip_uv: FloatArray,
-    half_px: int = 32,
-    search_px: int = 4,
-    max_shift_px: float = 3.0,
-) -> FloatArray | None:
-    """The tip pixel (2,) of :func:`match_tool_model` (same arguments), or None."""
-    found = match_tool_model(
-        frame, uv_guess, coverage, origin, model_tip_uv, half_px, search_px, max_shift_px
-    )
-    return None if found is None else found.uv
-
-
 def match_tool_model(
     frame: Frame,
     uv_guess: FloatArray,

@@ -576,7 +576,7 @@ class RenderedMicroscope:
         self.tracker: TipTracker = tracker if tracker is not None else RoiTemplateTracker()
         #: The tool pose the robot's kinematics predict at a time (nominal model, encoders; never
         #: the truth). When given, each tracked pixel is refined by matching the forceps model
-        #: drawn at that pose (:func:`~vitreo.sensing.tracking.refine_tip_with_model`).
+        #: drawn at that pose (:func:`~vitreo.sensing.tracking.match_tool_model`).
         self.predicted_tool_state = predicted_tool_state
         self._last_uv: FloatArray | None = None
         self._last_k = 0
@@ -716,7 +716,7 @@ class RenderedMicroscope:
     ) -> FloatArray | None:
         """The tracked pixel refined against the model at the predicted pose; None when the
         model does not confirm it (no match within 3 px)."""
-        from vitreo.sensing.tracking import refine_tip_with_model
+        from vitreo.sensing.tracking import match_tool_model
 
         # the image motion during the exposure, from the tracked pixels (not the truth)
         motion = np.zeros(2)
@@ -732,10 +732,11 @@ class RenderedMicroscope:
         except ValueError:
             self.last_refined = False
             return None
-        refined = refine_tip_with_model(frame, uv, cov, origin, tip_model, _REFINE_HALF_PX)
-        self.last_refined = refined is not None
-        if refined is None:
+        found = match_tool_model(frame, uv, cov, origin, tip_model, _REFINE_HALF_PX)
+        self.last_refined = found is not None
+        if found is None:
             return None
+        refined = found.uv
         self.refined_frames += 1
         self._model_offset = refined - uv_model
         return refined
