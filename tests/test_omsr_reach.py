@@ -121,3 +121,12 @@ def test_cli_writes_json_and_plots(tmp_path: Path) -> None:
     assert (tmp_path / "omsr_reach_3d.png").stat().st_size > 1000
     bad = CliRunner().invoke(app, ["omsr", "reach", "--vision", "magic"])
     assert bad.exit_code == 2
+
+
+def test_rendered_vision_settings_are_checked() -> None:
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="mount_sigma"):
+        ReachConfig(mount_sigma=(-1.0, 0.5))
+    with pytest.raises(ValidationError, match="model_registration_passes"):
+        ReachConfig(model_registration_passes=0)

@@ -8,7 +8,9 @@ from the seed), the ``paper`` microscope scene (eq. 25 pose) with an ideal or re
    robot's own belief of where its tip is (model FK of the encoders) go into
    :func:`vitreo.estimation.registration.register_camera_to_robot`; the true pose is never used.
    Our controller also identifies the tool length and shaft offset from the same data
-   (:mod:`vitreo.estimation.omsr_calibration`).
+   (:mod:`vitreo.estimation.omsr_calibration`). With the rendered microscope the registration
+   runs twice over the same poses: its tool model is drawn through the mount's drawing in the
+   first pass and through the first pass's registration in the second (docs/vision.md).
 2. 50 random targets in {x, y in [-3, 3], z in [10, 12]} mm.
 3. Open loop (the paper's baseline): nominal IK to the drives, no vision, no backlash lead.
 4. Closed loop (ours): the position loop of :mod:`vitreo.control.omsr_position` with the
@@ -27,7 +29,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -91,7 +93,9 @@ class ReachConfig(StrictModel):
         description="rendered vision: registration passes over the same poses; each pass's "
         "result is the camera pose the tool model is drawn through in the next",
     )
-    mount_sigma: tuple[float, float] = Field(
+    mount_sigma: tuple[
+        Annotated[float, Field(ge=0.0, le=10.0)], Annotated[float, Field(ge=0.0, le=10.0)]
+    ] = Field(
         (0.5, 0.5),
         description="rendered vision: how well the microscope's pose is known before the "
         "registration (deg, mm per axis, 1 sigma; the mount's drawing tolerance). The tool model "

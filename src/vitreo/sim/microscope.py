@@ -580,8 +580,8 @@ class RenderedMicroscope:
         self.predicted_tool_state = predicted_tool_state
         self._last_uv: FloatArray | None = None
         self._last_k = 0
-        #: Image tip minus the model's tip (px) at the last refined frame: the image offset of
-        #: the kinematics' prediction, which changes slowly over the workspace.
+        #: Image tip minus the model's tip (px) at the last refined or re-acquired frame: the
+        #: image offset of the kinematics' prediction, which changes slowly over the workspace.
         self._model_offset: FloatArray | None = None
         self._prev_model: tuple[int, FloatArray] | None = None  # (frame, model tip pixel)
         self._last_predicted: ToolState | None = None
@@ -597,7 +597,6 @@ class RenderedMicroscope:
         self.loss_reasons: dict[str, int] = {}
         self._next_frame = 0
         self._started = False
-        self._prev_model = None
         self.last_frame: RenderedFrame | None = None
         #: Diagnostics against the ground truth (never fed back): frames, lost frames
         #: and the tracked pixel's error on reported frames (px).
