@@ -280,3 +280,30 @@ def test_a_tracker_pixel_the_model_does_not_confirm_is_not_reported() -> None:
     obs = plain.poll(0.1)
     assert obs is not None and obs.ok and plain.last_frame is not None
     assert np.hypot(*(obs.uv - plain.last_frame.tip_uv)) > 5.0
+
+
+def test_model_aided_tracking_runs_on_whole_frames_as_a_camera_gives_them() -> None:
+    """The policy without the simulated device: whole frames in (a camera driver's), the model
+    drawn by any ToolModelView; a tracker that never finds the tip is helped by the model."""
+    from vitreo.sensing.model_tracking import ModelAidedTracking
+
+    uv, depth, shaft, th = POSES[0]
+    T_true = _pose(uv, depth, shaft, th)
+    renderer = MicroscopeRenderer(CAM, np.eye(4), np.random.default_rng(8))
+    truth = ToolState(T_true, 0.0)
+    T_pred = T_true.copy()
+    T_pred[:3, 3] += 15e-6 * T_pred[:3, 2]
+    aid = ModelAidedTracking(renderer, lambda t: ToolState(T_pred, 0.0), 60.0, 1 / 120)
+    tracker = _AlwaysLost()
+    frames = [renderer.render_full(truth).image for _ in range(3)]
+    uv_true = renderer.tip_pixel(truth)
+    tracker.reset(frames[0], uv_true)
+    aid.start(0, uv_true)
+    for k in (1, 2):
+        obs = tracker.track(frames[k])
+        uv_k, ok, conf, unconfirmed = aid.observe(
+            tracker, frames[k], k, obs, lambda roi, f=frames[k]: f
+        )
+        assert ok and not unconfirmed and 0.9 <= conf <= 1.0
+        assert np.hypot(*(uv_k - uv_true)) < 0.3
+    assert aid.reacquired_frames == 2 and aid.tracker_restarts == 2 and tracker.resets == 3

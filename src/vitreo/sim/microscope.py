@@ -40,6 +40,7 @@ from pydantic import Field
 from vitreo.camera import PinholeCamera
 from vitreo.config import StrictModel
 from vitreo.devices.protocols import TipObservation, TipTracker, ToolState
+from vitreo.sensing.model_tracking import ModelAidedTracking
 from vitreo.sim.forceps import Cone, ForcepsGeometry
 from vitreo.sim.fundus import FundusTexture, hash_uniform
 
@@ -508,19 +509,6 @@ class MicroscopeRenderer:
         return self.render(tool, effects, None)
 
 
-#: Half size (px) of the model template used to refine a tracked tip.
-_REFINE_HALF_PX = 32
-#: Re-acquisition from the model: search radius (px) around the predicted tip, the NCC the model
-#: match needs, and the half size (px) of the window rendered for it (enough for the tracker's
-#: templates when it is restarted there).
-_REACQUIRE_SEARCH_PX = 24
-_REACQUIRE_NCC = 0.9
-_REACQUIRE_HALF_PX = 160
-#: The tracker is restarted on a re-acquired pixel only when the image motion during the exposure
-#: (px) is below this (its new reference must not be smeared).
-_RESTART_MAX_MOTION_PX = 0.5
-
-
 class RenderedMicroscope:
     """A :class:`~vitreo.devices.protocols.Microscope` that renders each frame and tracks the tip.
 
@@ -575,25 +563,20 @@ class RenderedMicroscope:
         self.exposure_s = 0.5 / rate_hz if exposure_s is None else float(exposure_s)
         self.tracker: TipTracker = tracker if tracker is not None else RoiTemplateTracker()
         #: The tool pose the robot's kinematics predict at a time (nominal model, encoders; never
-        #: the truth). When given, each tracked pixel is refined by matching the forceps model
-        #: drawn at that pose (:func:`~vitreo.sensing.tracking.match_tool_model`).
+        #: the truth). When given, the tracker's pixels go through model-aided tracking
+        #: (:class:`~vitreo.sensing.model_tracking.ModelAidedTracking`).
         self.predicted_tool_state = predicted_tool_state
-        self._last_uv: FloatArray | None = None
-        self._last_k = 0
-        #: Image tip minus the model's tip (px) at the last refined or re-acquired frame: the
-        #: image offset of the kinematics' prediction, which changes slowly over the workspace.
-        self._model_offset: FloatArray | None = None
-        self._prev_model: tuple[int, FloatArray] | None = None  # (frame, model tip pixel)
-        self._last_predicted: ToolState | None = None
-        self._model_T: FloatArray | None = None
-        if model_T_cam_robot is not None:
-            self.set_model_camera_pose(model_T_cam_robot)
-        self.refined_frames = 0
-        self.last_refined = False
-        #: Frames the tracker reported lost that the model found (reported, tracker restarted
-        #: there when the tool was still), and the tracker's loss reasons (diagnostics).
-        self.reacquired_frames = 0
-        self.tracker_restarts = 0
+        self.aid: ModelAidedTracking | None = None
+        if predicted_tool_state is not None:
+            self.aid = ModelAidedTracking(
+                self.renderer,
+                predicted_tool_state,
+                self.rate_hz,
+                self.exposure_s,
+                model_T_cam_robot,
+            )
+        #: Why frames were lost: the tracker's reasons, and ``"unconfirmed"`` for a tracker pixel
+        #: the model declined (diagnostics).
         self.loss_reasons: dict[str, int] = {}
         self._next_frame = 0
         self._started = False
@@ -611,32 +594,39 @@ class RenderedMicroscope:
     def set_model_camera_pose(self, T_cam_robot: FloatArray | None) -> None:
         """The camera pose (4, 4) the tool model is drawn through: the lab's estimate (the
         mount's drawing before registration, the registration after it). None: the true pose."""
-        T: FloatArray | None = None
-        if T_cam_robot is not None:
-            T = np.asarray(T_cam_robot, dtype=float).copy()
-            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-                raise ValueError(
-                    f"model_T_cam_robot must be a finite (4, 4) transform, got {T.shape}"
-                )
-        last = self._last_predicted
-        if last is not None and self._model_offset is not None:
-            # keep the image pixel the offset points at: only the model's own pixel moves
-            image_uv = self.renderer.tip_pixel(last, self._model_T) + self._model_offset
-            self._model_offset = image_uv - self.renderer.tip_pixel(last, T)
-        self._prev_model = None
-        self._model_T = T
+        if self.aid is None:
+            raise RuntimeError("set_model_camera_pose needs a predicted_tool_state")
+        self.aid.set_model_camera_pose(T_cam_robot)
+
+    @property
+    def refined_frames(self) -> int:
+        return 0 if self.aid is None else self.aid.refined_frames
+
+    @property
+    def last_refined(self) -> bool:
+        return False if self.aid is None else self.aid.last_refined
+
+    @property
+    def reacquired_frames(self) -> int:
+        return 0 if self.aid is None else self.aid.reacquired_frames
+
+    @property
+    def tracker_restarts(self) -> int:
+        return 0 if self.aid is None else self.aid.tracker_restarts
 
     def set_camera(self, camera: PinholeCamera) -> None:
         """Change the intrinsics (zoom); the track is restarted on the next frame."""
         self.renderer.camera = camera
         self._started = False
-        self._prev_model = None
+        if self.aid is not None:
+            self.aid.forget_motion()
 
     def reset(self) -> None:
         """Forget the track and the frame clock."""
         self._next_frame = 0
         self._started = False
-        self._prev_model = None
+        if self.aid is not None:
+            self.aid.forget_motion()
 
     def _frame(self, k: int) -> TipObservation:
         t = k / self.rate_hz
@@ -664,153 +654,34 @@ class RenderedMicroscope:
             self.tracker.reset(frame, rendered.tip_uv)
             self._started = True
             obs = TipObservation(rendered.tip_uv.copy(), 1.0, True, t, cam)
-            if self.predicted_tool_state is not None:
-                self._last_predicted = self.predicted_tool_state(t)
-                model_uv = self.renderer.tip_pixel(self._last_predicted, self._model_T)
-                self._model_offset = rendered.tip_uv - model_uv
+            if self.aid is not None:
+                self.aid.start(k, rendered.tip_uv)
         else:
             obs = self.tracker.track(frame)
             uv, ok, conf = obs.uv, obs.ok, obs.confidence
             if not ok:
                 reason = str(getattr(self.tracker, "last_loss_reason", None) or "lost")
                 self.loss_reasons[reason] = self.loss_reasons.get(reason, 0) + 1
-            if self.predicted_tool_state is not None:
-                predicted = self.predicted_tool_state(t)
-                uv_model = self.renderer.tip_pixel(predicted, self._model_T)
-                refined = self._refine(frame, uv, t, predicted, uv_model) if ok else None
-                if refined is not None:
-                    uv = refined
-                else:
-                    # the tracker lost the tip, or reports a pixel the model does not confirm
-                    # (its first-frame references can be biased by several pixels after a large
-                    # change of view): only a pixel the model finds is reported
-                    if ok:
-                        self.loss_reasons["unconfirmed"] = (
-                            self.loss_reasons.get("unconfirmed", 0) + 1
-                        )
-                    found = self._reacquire(tool, effects, k, predicted, uv_model)
-                    if found is not None:
-                        uv, ok, conf = found[0], True, found[1]
-                    else:
-                        uv, ok, conf = np.full(2, np.nan), False, 0.0
-                self._prev_model = (k, uv_model)
-                self._last_predicted = predicted
+            if self.aid is not None:
+
+                def window(roi: tuple[int, int, int, int]) -> NDArray[np.uint8]:
+                    """Frame k again over a larger window (same pose, effects, noise)."""
+                    again = self.renderer.render(tool, effects, roi)
+                    full = np.zeros((cam.height, cam.width, 3), np.uint8)
+                    (x0, y0), (h, w) = again.origin, again.image.shape[:2]
+                    full[y0 : y0 + h, x0 : x0 + w] = again.image
+                    return full
+
+                uv, ok, conf, unconfirmed = self.aid.observe(self.tracker, frame, k, obs, window)
+                if unconfirmed:
+                    self.loss_reasons["unconfirmed"] = self.loss_reasons.get("unconfirmed", 0) + 1
             obs = TipObservation(uv, conf, ok, t, cam)
-        self._last_uv = obs.uv.copy() if obs.ok else None
-        self._last_k = k
         self.frames += 1
         if obs.ok:
             self.errors_px.append(float(np.hypot(*(obs.uv - rendered.tip_uv))))
         else:
             self.lost_frames += 1
         return obs
-
-    def _refine(
-        self,
-        frame: NDArray[np.uint8],
-        uv: FloatArray,
-        t: float,
-        predicted: ToolState,
-        uv_model: FloatArray,
-    ) -> FloatArray | None:
-        """The tracked pixel refined against the model at the predicted pose; None when the
-        model does not confirm it (no match within 3 px)."""
-        from vitreo.sensing.tracking import match_tool_model
-
-        # the image motion during the exposure, from the tracked pixels (not the truth)
-        motion = np.zeros(2)
-        k = round(t * self.rate_hz)
-        if self._last_uv is not None and k > self._last_k:
-            motion = (uv - self._last_uv) / (k - self._last_k) * self.exposure_s * self.rate_hz
-        half = _REFINE_HALF_PX + 16 + math.ceil(float(np.hypot(*motion)))
-        roi = (round(uv_model[0]) - half, round(uv_model[1]) - half, 2 * half + 1, 2 * half + 1)
-        try:
-            cov, origin, tip_model = self.renderer.tool_coverage(
-                predicted, roi, motion, self._model_T
-            )
-        except ValueError:
-            self.last_refined = False
-            return None
-        found = match_tool_model(frame, uv, cov, origin, tip_model, _REFINE_HALF_PX)
-        self.last_refined = found is not None
-        if found is None:
-            return None
-        refined = found.uv
-        self.refined_frames += 1
-        self._model_offset = refined - uv_model
-        return refined
-
-    def _reacquire(
-        self,
-        tool: ToolState,
-        effects: FrameEffects,
-        k: int,
-        predicted: ToolState,
-        uv_model: FloatArray,
-    ) -> tuple[FloatArray, float] | None:
-        """Find the tip of a frame the tracker lost, from the model at the predicted pose.
-
-        The guess is the model's tip pixel plus the last measured offset of the prediction; the
-        model, smeared by the predicted image motion (the model pixel's change since the previous
-        frame: a lost frame has no tracked motion), is matched within ``_REACQUIRE_SEARCH_PX`` of
-        it and must reach NCC ``_REACQUIRE_NCC`` (a hidden, opened or absent tool does not). The
-        frame ``k`` is rendered again over a larger window around the guess (same pose, effects
-        and noise: the pixels equal those of the full frame). When the predicted motion is below
-        ``_RESTART_MAX_MOTION_PX``, the tracker is restarted there, with references taken from the
-        current appearance. Returns (tip pixel, NCC) or None. ``tool`` and ``effects`` are what
-        the renderer draws (the scene), never used for the decision.
-        """
-        from vitreo.sensing.tracking import match_tool_model
-
-        self.last_refined = False
-        if self._model_offset is None:
-            return None
-        guess = uv_model + self._model_offset
-        if not np.all(np.isfinite(guess)):
-            return None
-        motion = np.zeros(2)
-        if self._prev_model is not None and k > self._prev_model[0]:
-            step = (uv_model - self._prev_model[1]) / (k - self._prev_model[0])
-            motion = step * self.exposure_s * self.rate_hz
-        half = _REFINE_HALF_PX + _REACQUIRE_SEARCH_PX + 16 + math.ceil(float(np.hypot(*motion)))
-        try:
-            cov, origin, tip_model = self.renderer.tool_coverage(
-                predicted,
-                (round(uv_model[0]) - half, round(uv_model[1]) - half, 2 * half + 1, 2 * half + 1),
-                motion,
-                self._model_T,
-            )
-            big = _REACQUIRE_HALF_PX
-            cx, cy = round(guess[0]), round(guess[1])
-            rendered = self.renderer.render(tool, effects, (cx - big, cy - big, 2 * big, 2 * big))
-        except ValueError:
-            return None
-        cam = self.camera
-        frame = np.zeros((cam.height, cam.width, 3), np.uint8)
-        (ox, oy), (hh, ww) = rendered.origin, rendered.image.shape[:2]
-        frame[oy : oy + hh, ox : ox + ww] = rendered.image
-        found = match_tool_model(
-            frame,
-            guess,
-            cov,
-            origin,
-            tip_model,
-            _REFINE_HALF_PX,
-            search_px=_REACQUIRE_SEARCH_PX,
-            max_shift_px=_REACQUIRE_SEARCH_PX + 1.0,
-            min_ncc=_REACQUIRE_NCC,
-        )
-        if found is None:
-            return None
-        self.reacquired_frames += 1
-        self._model_offset = found.uv - uv_model
-        if float(np.hypot(*motion)) < _RESTART_MAX_MOTION_PX:
-            try:
-                self.tracker.reset(frame, found.uv)
-                self.tracker_restarts += 1
-            except ValueError:
-                pass  # too close to the border for the tracker's templates
-        return found.uv, float(np.clip(found.ncc, 0.0, 1.0))
 
     def stats(self) -> dict[str, float]:
         """Frames tracked, fraction lost, mean and max error (px) of the reported pixels."""
