@@ -307,3 +307,12 @@ def test_model_aided_tracking_runs_on_whole_frames_as_a_camera_gives_them() -> N
         assert ok and not unconfirmed and 0.9 <= conf <= 1.0
         assert np.hypot(*(uv_k - uv_true)) < 0.3
     assert aid.reacquired_frames == 2 and aid.tracker_restarts == 2 and tracker.resets == 3
+
+
+def test_model_camera_pose_needs_a_prediction() -> None:
+    uv, depth, shaft, th = POSES[0]
+    still = ToolState(_pose(uv, depth, shaft, th), 0.0)
+    mic = RenderedMicroscope(CAM, np.eye(4), lambda t: still, rng=np.random.default_rng(1))
+    with pytest.raises(RuntimeError, match="predicted_tool_state"):
+        mic.set_model_camera_pose(np.eye(4))
+    assert mic.aid is None and mic.refined_frames == 0 and not mic.last_refined

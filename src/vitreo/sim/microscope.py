@@ -562,10 +562,8 @@ class RenderedMicroscope:
         self.pixel_noise_px = float(pixel_noise_px)
         self.exposure_s = 0.5 / rate_hz if exposure_s is None else float(exposure_s)
         self.tracker: TipTracker = tracker if tracker is not None else RoiTemplateTracker()
-        #: The tool pose the robot's kinematics predict at a time (nominal model, encoders; never
-        #: the truth). When given, the tracker's pixels go through model-aided tracking
-        #: (:class:`~vitreo.sensing.model_tracking.ModelAidedTracking`).
-        self.predicted_tool_state = predicted_tool_state
+        #: Model-aided tracking (:class:`~vitreo.sensing.model_tracking.ModelAidedTracking`),
+        #: when a prediction of the tool pose (nominal model, encoders; never the truth) is given.
         self.aid: ModelAidedTracking | None = None
         if predicted_tool_state is not None:
             self.aid = ModelAidedTracking(
